@@ -13,6 +13,8 @@ import numpy as np
 import pytest
 
 import dipfit
+from dipfit import DIP, Body, Gains
+from dipfit._names import GAIN_NAMES, PASSIVE
 from dipfit.controller import (
     PASSIVE_MODELS,
     ClosedLoop,
@@ -23,7 +25,6 @@ from dipfit.controller import (
     RienerEdrich,
     passive_by_name,
 )
-from dipfit.errors import FitError
 from dipfit.protocols import stepped
 from dipfit.simulation import simulate
 
@@ -200,15 +201,81 @@ def test_each_model_keeps_the_paper_subject_upright_on_the_stepped_protocol(dip,
     assert result.cop_inside_bos()
 
 
-def test_fitting_refuses_a_nonlinear_passive_model(dip, tmp_path):
-    from dipfit.fitting import fit_step
+def _twin(tmp_path, body, gains, passive, seed, frequencies=(0.2, 0.5), periods=3):
+    """A noisy twin (0.1 deg white noise, no saturation) with ``passive`` joints, as a trial file."""
+    loop = ClosedLoop(DIP(body), gains, saturation=False, passive=passive)
+    data = simulate(loop, stepped(frequencies, periods=periods)).to_dataframe()
+    data = data[["time_s", "frequency_hz", "target_m", "ankle_rad", "hip_rad"]].copy()
+    rng = np.random.default_rng(seed)
+    for column in ("ankle_rad", "hip_rad"):
+        data[column] += rng.normal(0, np.radians(0.1), len(data))
+    path = tmp_path / f"twin_{seed}.csv"
+    subject = {"id": "twin", "mass_kg": body.mass, "height_m": body.height, "foot_length_m": body.foot.length}
+    dipfit.write_trial(path, data, subject=subject, sampling_rate=100.0, source="twin", body=body)
+    return path
 
-    with pytest.raises(FitError) as info:
-        dipfit.fit(tmp_path / "no_such_trial.csv", passive="riener-edrich")
-    assert str(info.value) == ("fitting the riener-edrich passive model is not implemented yet: "
-                               "fit with passive='linear'")
-    with pytest.raises(FitError, match="fitting the cubic passive model is not implemented yet"):
-        fit_step(None, loop=ClosedLoop(dip, passive="cubic"))
+
+def test_the_loop_carries_a_nonlinear_models_fitted_fields_as_parameters(dip):
+    cubic = ClosedLoop(dip, saturation=False, passive=CubicPassive(stiffening=1.5, damping_growth=0.25))
+    assert cubic.parameter_names[8:] == ("stiffening", "damping_growth")
+    assert np.allclose(cubic.parameter_vector()[8:], [1.5, 0.25])
+    assert ClosedLoop(dip, passive="riener-edrich").n_params == 8
+    # The parameter vector drives the torque: a stiffening given there equals the field's.
+    other = ClosedLoop(dip, saturation=False, passive=CubicPassive(stiffening=0.2, damping_growth=0.25))
+    x, r = np.array([[0.05], [0.02], [0.1], [-0.1]]), np.array([[0.1], [0.0], [0.0], [0.1]])
+    by_field = cubic.outputs(x, r, cubic.parameter_vector())["tau_nominal"]
+    by_vector = other.outputs(x, r, cubic.parameter_vector())["tau_nominal"]
+    assert np.allclose(by_field, by_vector, rtol=1e-12)
+    assert not np.allclose(by_field, other.outputs(x, r, other.parameter_vector())["tau_nominal"])
+
+
+@pytest.mark.parametrize("seed", [11, pytest.param(12, marks=pytest.mark.slow)])
+def test_a_cubic_twin_is_fitted_with_its_passive_parameters_shared(tmp_path, seed):
+    """Whole-trial fit of a cubic twin of an invented body: the shared stiffening and damping
+    growth are recovered within 4 standard errors, the gains per step likewise, and the
+    residuals are white; the paper's linear model fits the same trial worse by BIC."""
+    rng = np.random.default_rng(seed)
+    body = Body.from_anthropometrics(float(rng.uniform(55, 90)), float(rng.uniform(1.6, 1.9)), foot_length=0.27)
+    gains = Gains.from_vector(Gains.default_for(body).to_vector() * rng.uniform(0.9, 1.1, 8))
+    passive = CubicPassive(stiffening=float(rng.uniform(0.8, 1.6)), damping_growth=float(rng.uniform(0.4, 1.0)))
+    path = _twin(tmp_path, body, gains, passive, seed)
+    table = dipfit.fit(path, saturation=False, passive="cubic")
+    assert table.mode == "whole-trial" and all(r.success for r in table.results), table.results
+    truth = np.concatenate([gains.to_vector(), passive.fitted_values()])
+    for r in table.results:
+        assert r.names[8:] == ("stiffening", "damping_growth")
+        assert set(r.extra["shared"]) == {"stiffness_ankle", "stiffness_hip", "damping_ankle", "damping_hip",
+                                          "stiffening", "damping_growth"}
+        ok = np.array([r.flags[n] == "ok" for n in r.names])
+        z = (r.vector() - truth) / r.se
+        assert np.all(np.abs(z[ok]) < 4), dict(zip(r.names, np.round(z, 2), strict=True))
+        assert r.flags["stiffening"] == "ok"
+    row = table.to_dataframe().iloc[0]
+    assert {"stiffening", "stiffening_se", "stiffening_flag", "damping_growth_se"} <= set(row.index)
+    linear = dipfit.fit(path, saturation=False, passive="linear", shared=PASSIVE)
+    assert table.bic < linear.bic
+
+
+def test_a_riener_edrich_twin_is_fitted_and_the_linear_model_is_rejected(tmp_path):
+    body = Body.from_anthropometrics(74, 1.78, foot_length=0.27)
+    gains = Gains.default_for(body)
+    path = _twin(tmp_path, body, gains, RienerEdrich(), 5)
+    table = dipfit.fit(path, saturation=False, passive="riener-edrich")
+    assert all(r.success for r in table.results)
+    assert table.results[0].names == GAIN_NAMES  # its curves are fixed: the Gains are its parameters
+    for r in table.results:
+        z = (r.vector() - gains.to_vector()) / r.se
+        ok = np.array([r.flags[n] == "ok" for n in r.names])
+        assert np.all(np.abs(z[ok]) < 4)
+    # The linear model cannot give the relaxed joints' moments upright (their rest angles):
+    # its residuals are structured, whatever its per-step parameters.
+    linear = dipfit.fit(path, saturation=False, passive="linear")
+    assert any(r.status == "Rejected_Model_Mismatch" for r in linear.results)
+
+
+def test_fitting_an_unknown_passive_model_is_one_line(tmp_path):
+    with pytest.raises(ControllerError, match="passive = 'muscle': unknown; choose one of linear"):
+        dipfit.fit(tmp_path / "no_such_trial.csv", passive="muscle")
 
 
 # -- the command line -------------------------------------------------------------------------------

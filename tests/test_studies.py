@@ -141,3 +141,38 @@ def test_killed_cohort_resumes_without_redoing_finished_fits(tmp_path):
     assert all((fits / name).stat().st_mtime_ns == t for name, t in finished.items())
     assert len(list(fits.glob("*.csv"))) == 5
     assert len(pd.read_csv(tmp_path / "out" / "cohort_gains.csv")) == 10
+
+
+def test_quick_coupling_study_chooses_each_generating_family_and_sees_the_drift(tmp_path):
+    """``dipfit study coupling --quick --jobs 2``: one twin of each family. By BIC (among the
+    candidates white at the most steps) each twin's own family is chosen; the paper's linear
+    model fitted step by step keeps one stiffness for the linear twin (chi-square test of one
+    value, p > 0.001) and not for the cubic one, whose secant stiffness grows with the sway."""
+    result = subprocess.run([sys.executable, "-m", "dipfit.cli", "study", "coupling", "--quick", "--jobs", "2",
+                             "--out", "out"], capture_output=True, text=True, cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    out = tmp_path / "out"
+    selection = pd.read_csv(out / "coupling_selection.csv")
+    assert len(selection) == 3 * 4  # three twins, four candidates
+    chosen = selection[selection.chosen_bic]
+    assert (chosen.family == chosen.candidate_family).all(), chosen[["twin", "candidate"]]
+    own = selection[selection.family == selection.candidate_family]
+    assert (own.groupby("twin").white_steps.max() == 2).all()  # each family's own fit is white
+    drift = pd.read_csv(out / "coupling_drift.csv").set_index(["family", "parameter"])
+    assert drift.loc[("linear", "stiffness_ankle"), "drift_p"] > 1e-3
+    assert drift.loc[("cubic", "stiffness_ankle"), "relative_min"] > 0.1  # stiffer than upright
+    assert (out / "coupling.png").stat().st_size > 10_000
+    assert len(list((out / "twins").glob("*.csv"))) == 3
+
+
+def test_map_tasks_gives_the_same_results_in_order_on_every_backend():
+    import operator
+
+    from dipfit.studies import map_tasks
+
+    tasks = [(k, 3) for k in range(6)]
+    seen = []
+    serial = map_tasks(operator.pow, tasks, on_result=lambda k, value: seen.append(k))
+    assert serial == [k**3 for k in range(6)] and seen == list(range(6))
+    assert map_tasks(operator.pow, tasks, jobs=2) == serial
+    assert map_tasks(operator.pow, tasks, jobs=2, scheduler="local") == serial

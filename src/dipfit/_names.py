@@ -15,4 +15,4 @@ PASSIVE_MODELS = ("linear", "riener-edrich", "cubic")
 #: The bases of support ClosedLoop(bos=...) knows by name.
 BOS_NAMES = ("functional", "foot")
 #: The studies ``dipfit study NAME`` runs (dipfit.studies.STUDIES).
-STUDY_NAMES = ("bodies", "sensitivity", "identifiability", "hysteresis", "saturation", "cohort")
+STUDY_NAMES = ("bodies", "sensitivity", "identifiability", "hysteresis", "saturation", "cohort", "coupling")

@@ -181,7 +181,8 @@ def _fit_command(args: argparse.Namespace) -> int:
         options = FitOptions(starts=args.starts, jobs=max(args.jobs, 1))
         with _progress("fit") as progress:
             table = run_fit(trial, staging, saturation=not args.no_saturation, frequencies=args.steps,
-                            mode=args.mode, shared=args.shared, options=options, progress=progress)
+                            mode=args.mode, shared=args.shared, options=options, passive=args.passive,
+                            progress=progress)
     failed = [r for r in table.results if not r.success]
     print(f"wrote {args.out}/: {len(table.results) - len(failed)} of {len(table.results)} steps fitted "
           f"({table.mode}; AIC {table.aic:.1f}, BIC {table.bic:.1f}; {table.seconds:.1f} s)")
@@ -232,11 +233,19 @@ def _study_command(args: argparse.Namespace) -> int:
                 table = STUDIES["cohort"](staging, work=Path(args.out), trials=args.trials, quick=args.quick,
                                           jobs=args.jobs, scheduler=args.scheduler, progress=progress)
     else:
-        if args.trials or args.scheduler:
-            raise CommandError("--trials and --scheduler apply to the cohort study only")
-        options = {"jobs": args.jobs} if args.name in ("sensitivity", "bodies") else {}
+        if args.trials:
+            raise CommandError("--trials applies to the cohort study only")
+        if args.scheduler and args.name != "coupling":
+            raise CommandError("--scheduler applies to the cohort and coupling studies only")
+        if args.scheduler is not None:
+            from dipfit.studies.cohort import check_scheduler_address
+
+            check_scheduler_address(args.scheduler)  # before anything is made
+        options = {"jobs": args.jobs} if args.name in ("sensitivity", "bodies", "coupling") else {}
+        if args.name == "coupling":
+            options["scheduler"] = args.scheduler
         if args.jobs != 1 and not options:
-            raise CommandError("--jobs applies to the bodies, sensitivity and cohort studies")
+            raise CommandError("--jobs applies to the bodies, sensitivity, cohort and coupling studies")
         with output_folder(args.out) as staging:
             with _progress(args.name) as progress:
                 table = STUDIES[args.name](staging, quick=args.quick, progress=progress, **options)
@@ -364,7 +373,11 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--jobs", type=_count, default=1, metavar="N", help="parallel workers for the further starts")
     fit.add_argument("--shared", type=_parameter_names, metavar="NAMES",
                      help="whole-trial fit with these parameters common to all steps, e.g. "
-                          "stiffness_ankle,stiffness_hip,damping_ankle,damping_hip (or 'passive')")
+                          "stiffness_ankle,stiffness_hip,damping_ankle,damping_hip (or 'passive'); default none, "
+                          "or 'passive' with a nonlinear --passive model")
+    fit.add_argument("--passive", choices=list(PASSIVE_MODELS), default="linear",
+                     help="passive joints fitted: the paper's spring-damper (linear, default), riener-edrich or "
+                          "cubic (their passive parameters shared by all steps; docs/fit.md)")
     fit.add_argument("--out", required=True, metavar="DIR", help="output folder")
     fit.set_defaults(run=_fit_command)
 
@@ -378,15 +391,16 @@ def build_parser() -> argparse.ArgumentParser:
     analyze.set_defaults(run=_analyze_command)
 
     study = commands.add_parser(
-        "study", help="run a study: bodies, sensitivity, identifiability, hysteresis, saturation or cohort",
+        "study", help="run a study: bodies, sensitivity, identifiability, hysteresis, saturation, cohort or coupling",
         description="Studies of the closed loop (docs: dipfit.studies); tidy CSV and figures into --out.")
     study.add_argument("name", choices=list(STUDY_NAMES))
     study.add_argument("--quick", action="store_true", help="a small grid, in seconds")
     study.add_argument("--trials", metavar="DIR", help="cohort: a folder of trials (default: a synthetic cohort)")
     study.add_argument("--jobs", type=_jobs, default=1, metavar="N",
-                       help="bodies, sensitivity and cohort: parallel workers (joblib)")
+                       help="bodies, sensitivity, cohort and coupling: parallel workers (joblib)")
     study.add_argument("--scheduler", metavar="ADDRESS",
-                       help="cohort: a Dask scheduler address, or 'local' for a LocalCluster of --jobs workers")
+                       help="cohort and coupling: a Dask scheduler address, or 'local' for a LocalCluster of --jobs "
+                            "workers")
     study.add_argument("--out", required=True, metavar="DIR", help="output folder")
     study.set_defaults(run=_study_command)
 

@@ -207,7 +207,7 @@ def run_demo(out: str | Path, *, progress: Progress | None = None) -> dict[str, 
 
 
 def run_fit(trial: Trial, out: str | Path, *, saturation: bool = True, frequencies=None, mode: str = "auto",
-            shared=None, options=None, progress: Progress | None = None) -> GainTable:
+            shared=None, options=None, passive: str = "linear", progress: Progress | None = None) -> GainTable:
     """Fit ``trial`` (a [`Trial`][dipfit.io.trial.Trial], [`fit`][dipfit.fitting.api.fit]); write
     ``gains.csv``, ``correlations.csv``, a figure per step and the gains against frequency. Returns
     the GainTable.
@@ -225,9 +225,13 @@ def run_fit(trial: Trial, out: str | Path, *, saturation: bool = True, frequenci
     mode : {"auto", "whole-trial", "per-step"}
         As [`fit`][dipfit.fitting.api.fit].
     shared : sequence of str, optional
-        Parameters common to all steps (whole-trial mode).
+        Parameters common to all steps (whole-trial mode); default as
+        [`fit`][dipfit.fitting.api.fit] (none for the linear passive joints, the passive ones
+        for a nonlinear model).
     options : FitOptions, optional
         Solver settings, as [`fit`][dipfit.fitting.api.fit].
+    passive : str, default "linear"
+        The passive joints fitted (``"linear"``, ``"riener-edrich"`` or ``"cubic"``).
     progress : Progress, optional
         ``progress(done, total, message)`` after each step and during long solves
         ([`dipfit.progress`][dipfit.progress]).
@@ -248,8 +252,9 @@ def run_fit(trial: Trial, out: str | Path, *, saturation: bool = True, frequenci
 
     out = Path(out)
 
-    table = fit(trial, steps=frequencies, saturation=saturation, mode=mode, shared=tuple(shared or ()),
-                options=options, progress=progress)
+    table = fit(trial, steps=frequencies, saturation=saturation, mode=mode,
+                shared=None if shared is None else tuple(shared), options=options, passive=passive,
+                progress=progress)
     return _write_fit(table, out)
 
 
@@ -279,7 +284,9 @@ def _fit_summary(table) -> dict:
         for k, event in enumerate(schedule.events):
             events.append({"kind": event.kind, "time_s": float(event.time), "window_s": list(map(float, event.window)),
                            "se_s": number(event_se.get(k))})
-    return {"mode": table.mode, "steps": len(table.results), "steps_fitted": sum(r.success for r in table.results),
+    shared = list(table.results[0].extra.get("shared", ())) if table.results else []
+    return {"mode": table.mode, "passive": table.passive, "shared": shared, "steps": len(table.results),
+            "steps_fitted": sum(r.success for r in table.results),
             "aic": number(table.aic), "bic": number(table.bic), "seconds": round(float(table.seconds), 2),
             "takeover_events": events, "notes": list(table.notes)}
 

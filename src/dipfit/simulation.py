@@ -301,8 +301,10 @@ class Simulation:
 
         Parameters
         ----------
-        p : array_like of shape (8,), optional
-            Gain vector in SI (``Gains.to_vector`` order); default the simulation's gains.
+        p : array_like of shape (8,) or (n_params,), optional
+            Gain vector in SI (``Gains.to_vector`` order), or the loop's whole parameter vector
+            (``ClosedLoop.parameter_names``: the gains, then the passive model's fitted fields);
+            default the simulation's gains.
         x0 : array_like of shape (n_x,), optional
             Initial state; default [`initial_state`][dipfit.simulation.Simulation.initial_state]
             for the gains ``p``.
@@ -314,8 +316,8 @@ class Simulation:
             vectors (n_y, N) at each sample (``ClosedLoop.unpack_outputs`` names them). Nothing
             is cut at a fall.
         """
-        p = self.gains.to_vector() if p is None else np.asarray(p, dtype=float)
-        x0 = self.initial_state(Gains.from_vector(p)) if x0 is None else x0
+        p = self.loop.parameter_vector(self.gains) if p is None else self.loop.complete(p)
+        x0 = self.initial_state(Gains.from_vector(p[:8])) if x0 is None else x0
         states, samples = self.integrator(x0, self.stages, p)
         # Sample k is the state at time k dt: x0, then the states after samples 0 .. n-2.
         states = np.vstack([np.asarray(x0, float)[None, :], states[: self.n - 1]]).T
@@ -336,7 +338,7 @@ class Simulation:
             becomes non-finite.
         """
         gains = gains or self.gains
-        states, samples = self.integrate(gains.to_vector(), self.initial_state(gains))
+        states, samples = self.integrate(self.loop.parameter_vector(gains), self.initial_state(gains))
         n = self.n
         # After a fall the record means nothing (and may overflow): keep it up to the fall.
         beyond = _fallen(states[:2].T)

@@ -124,7 +124,8 @@ class LoopTerms:
         The input: target position, velocity, acceleration and centre [m, m/s, m/s^2, m]
         (4 rows), and the take-over share [1] as a fifth row when ``memory="input"``.
     p : casadi.SX
-        The eight gains in the order of ``GAIN_NAMES`` [N m/rad, N m s/rad], (8, 1).
+        The loop's parameters (``ClosedLoop.parameter_names``): the eight gains in the order of
+        ``GAIN_NAMES`` [N m/rad, N m s/rad], then the passive model's ``FITTED`` fields.
     """
 
     def __init__(self, loop: ClosedLoop, q, dq, r, p) -> None:
@@ -136,7 +137,9 @@ class LoopTerms:
         self.jacobian = dip.head_jacobian_fn(q)
         self.e = self.x_t - dip.head_position_fn(q)
         self.de = self.dx_t - ca.mtimes(self.jacobian, dq)
-        self.passive = loop.passive.torque(q, dq, self.stiffness, self.damping)
+        #: The passive model's fitted fields (the loop's parameters after the gains), or None.
+        self.fitted = p[8:] if p.numel() > 8 else None
+        self.passive = loop.passive.torque(q, dq, self.stiffness, self.damping, self.fitted)
         #: The take-over share given as an input (row 5 of r), or None when it is a state.
         self.share = r[4] if r.numel() > 4 else None
         self.tau0 = self.nominal(q, dq)
@@ -181,7 +184,8 @@ class LoopTerms:
         e = self.x_t - dip.head_position_fn(q)
         de = self.dx_t - ca.mtimes(jac, dq)
         pinv = jac.T / ca.mtimes(jac, jac.T)
-        return self.loop.passive.add_to(self.kp * pinv * e + self.kd * pinv * de, q, dq, self.stiffness, self.damping)
+        return self.loop.passive.add_to(self.kp * pinv * e + self.kd * pinv * de, q, dq, self.stiffness, self.damping,
+                                        self.fitted)
 
     def line(self, q, dq, tau_hip) -> CopLine:
         """The accelerations and the CoP as functions of the ankle torque at (q, dq, tau_hip).
@@ -348,7 +352,9 @@ class ClosedLoop:
         self.bos_name, self.bos = _base_of_support(dip, bos)
         self.hidden_states = self.strategy.hidden_states(self)
         self.states = BODY_STATES + self.hidden_states
-        self.n_params = len(GAIN_NAMES)
+        #: The loop's parameters: the eight gains, then the passive model's fitted fields.
+        self.parameter_names = tuple(GAIN_NAMES) + tuple(passive.FITTED)
+        self.n_params = len(self.parameter_names)
         self.n_states = len(self.states)
         self._build()
         self.check_upright(gains)
@@ -452,7 +458,8 @@ class ClosedLoop:
             Inputs, shape (n_inputs, N): target position, velocity, acceleration and centre
             [m, m/s, m/s^2, m], and the take-over share [1] when ``memory="input"``.
         p : array_like
-            The eight gains in the order of ``GAIN_NAMES`` [N m/rad, N m s/rad].
+            The eight gains in the order of ``GAIN_NAMES`` [N m/rad, N m s/rad], or all the
+            loop's parameters (``parameter_names``).
 
         Returns
         -------
@@ -462,7 +469,7 @@ class ClosedLoop:
             strategy's signals.
         """
         n = states.shape[1]
-        stacked = np.array(self._compiled_outputs.map(n)(states, r, np.asarray(p, float)))
+        stacked = np.array(self._compiled_outputs.map(n)(states, r, self.complete(p)))
         return self.unpack_outputs(stacked)
 
     def unpack_outputs(self, stacked: np.ndarray) -> dict[str, np.ndarray]:
@@ -504,7 +511,7 @@ class ClosedLoop:
             moments are not zero upright), the linear one at upright, as before; ``inf`` when
             the nonlinear loop has no such still posture.
         """
-        p = (gains or self.gains).to_vector()
+        p = self.parameter_vector(gains)
         state = ca.SX.sym("s", 4)
         head = float(self.dip.head_position(np.zeros(2)))
         r = ca.DM([head, 0.0, 0.0, head])
@@ -568,7 +575,7 @@ class ClosedLoop:
         ControllerError
             When the root finder fails.
         """
-        p = (gains or self.gains).to_vector()
+        p = self.parameter_vector(gains)
         q = ca.SX.sym("q", 2)
         r = ca.vertcat(target_centre, 0, 0, target_centre)
         residual = self._nominal_fn(ca.vertcat(q, 0, 0), r, p)
@@ -602,7 +609,7 @@ class ClosedLoop:
         ControllerError
             When the root finder fails.
         """
-        p = (gains or self.gains).to_vector()
+        p = self.parameter_vector(gains)
         unknown = ca.SX.sym("u", 3)  # q (2) and the target centre
         q, centre = unknown[0:2], unknown[2]
         r = ca.vertcat(centre, 0, 0, centre)
@@ -645,6 +652,38 @@ class ClosedLoop:
         q = self.equilibrium(target_centre, gains) if q0 is None else np.asarray(q0, float)
         dq = np.zeros(2)
         return np.concatenate([q, dq, self.strategy.initial_hidden(self, q, dq)])
+
+    def parameter_vector(self, gains: Gains | None = None) -> np.ndarray:
+        """The loop's parameters: ``gains`` (default the loop's) and the passive model's fitted fields.
+
+        Parameters
+        ----------
+        gains : Gains, optional
+            The gains; default the loop's.
+
+        Returns
+        -------
+        numpy.ndarray
+            Shape (n_params,), in the order of ``parameter_names`` [SI].
+        """
+        return np.concatenate([(gains or self.gains).to_vector(), self.passive.fitted_values()])
+
+    def complete(self, p) -> np.ndarray:
+        """The loop's whole parameter vector from ``p``: the eight gains alone get the passive
+        model's own fitted fields appended; a whole vector is returned as it is.
+
+        Parameters
+        ----------
+        p : array_like
+            The eight gains [SI] (``GAIN_NAMES``), or all ``n_params`` parameters.
+
+        Returns
+        -------
+        numpy.ndarray
+            Shape (n_params,).
+        """
+        p = np.asarray(p, dtype=float).ravel()
+        return np.concatenate([p, self.passive.fitted_values()]) if p.size == 8 < self.n_params else p
 
     def variant(self, **changes) -> ClosedLoop:
         """A new loop with some options changed (gains, saturation, strategy, sharpness, bos, passive).

@@ -16,9 +16,10 @@ strategy:
 - [`CubicPassive`][dipfit.controller.passive.CubicPassive] (``"cubic"``): stiffness
   ``k0 + k2 theta^2`` and damping ``b0 + b1 |dtheta|`` per joint, ``k0`` and ``b0`` the Gains'.
 
-The passive parameters of a model (its fields) are fixed numbers of the loop, not NLP
-parameters: the identification (``dipfit.fitting``) fits the linear model only and refuses the
-others (docs/controller.md, "Nonlinear passive joints").
+A model's ``FITTED`` fields are parameters of the loop beside the eight gains (its
+``parameter_names``): the identification (``dipfit.fitting``) estimates them, shared by all steps
+of a whole-trial fit; its other fields are fixed numbers of the loop (docs/controller.md,
+"Nonlinear passive joints"; docs/fit.md, "Nonlinear passive joints").
 """
 
 from __future__ import annotations
@@ -70,8 +71,32 @@ class Passive:
     """True for the paper's linear spring-damper (the model the identification fits)."""
     PARAMETERS: ClassVar[tuple[PassiveParameter, ...]] = ()
     """The model's own parameters (its fields), with units and bounds."""
+    FITTED: ClassVar[tuple[str, ...]] = ()
+    """The fields that are parameters of the loop (after the eight gains): the identification
+    estimates them within their ``PARAMETERS`` bounds."""
 
-    def torque(self, q, dq, stiffness, damping) -> ca.SX:  # pragma: no cover
+    def fitted_values(self) -> np.ndarray:
+        """The values of the ``FITTED`` fields, in their order [their units].
+
+        Returns
+        -------
+        numpy.ndarray
+            Shape (len(FITTED),).
+        """
+        return np.array([float(getattr(self, name)) for name in self.FITTED])
+
+    def fitted_parameters(self) -> tuple[PassiveParameter, ...]:
+        """The ``PARAMETERS`` entries of the ``FITTED`` fields, in their order.
+
+        Returns
+        -------
+        tuple of PassiveParameter
+            Names, units and bounds of the loop's extra parameters.
+        """
+        by_name = {p.name: p for p in self.PARAMETERS}
+        return tuple(by_name[name] for name in self.FITTED)
+
+    def torque(self, q, dq, stiffness, damping, fitted=None) -> ca.SX:  # pragma: no cover
         """The passive torque at the state (q, dq).
 
         Parameters
@@ -84,6 +109,9 @@ class Passive:
             The Gains' stiffness (ankle, hip) [N m/rad], (2, 1).
         damping : casadi.SX
             The Gains' damping (ankle, hip) [N m s/rad], (2, 1).
+        fitted : casadi.SX, optional
+            The values of the ``FITTED`` fields (the loop's parameters after the gains); default
+            the model's own.
 
         Returns
         -------
@@ -97,8 +125,8 @@ class Passive:
         """
         raise NotImplementedError
 
-    def add_to(self, active, q, dq, stiffness, damping) -> ca.SX:
-        """``active + torque(q, dq, stiffness, damping)``: the nominal torque of the loop.
+    def add_to(self, active, q, dq, stiffness, damping, fitted=None) -> ca.SX:
+        """``active + torque(q, dq, stiffness, damping, fitted)``: the nominal torque of the loop.
 
         Parameters
         ----------
@@ -112,13 +140,15 @@ class Passive:
             The Gains' stiffness [N m/rad], (2, 1).
         damping : casadi.SX
             The Gains' damping [N m s/rad], (2, 1).
+        fitted : casadi.SX, optional
+            The values of the ``FITTED`` fields; default the model's own.
 
         Returns
         -------
         casadi.SX
             The nominal torque tau0 [N m], (2, 1).
         """
-        return active + self.torque(q, dq, stiffness, damping)
+        return active + self.torque(q, dq, stiffness, damping, fitted)
 
     def describe(self) -> dict:
         """The model's name and parameters, for summary.json.
@@ -146,7 +176,7 @@ class LinearPassive(Passive):
     name: ClassVar[str] = "linear"
     linear: ClassVar[bool] = True
 
-    def torque(self, q, dq, stiffness, damping) -> ca.SX:
+    def torque(self, q, dq, stiffness, damping, fitted=None) -> ca.SX:
         """``-stiffness * q - damping * dq`` (element-wise).
 
         Parameters
@@ -159,6 +189,8 @@ class LinearPassive(Passive):
             Stiffness (ankle, hip) [N m/rad], (2, 1).
         damping : casadi.SX
             Damping (ankle, hip) [N m s/rad], (2, 1).
+        fitted : None
+            Unused (the model has no fitted fields).
 
         Returns
         -------
@@ -167,7 +199,7 @@ class LinearPassive(Passive):
         """
         return -stiffness * q - damping * dq
 
-    def add_to(self, active, q, dq, stiffness, damping) -> ca.SX:
+    def add_to(self, active, q, dq, stiffness, damping, fitted=None) -> ca.SX:
         """``active - stiffness * q - damping * dq``, in the order of dipfit 0.1's expression, so
         that the linear loop is bit for bit the one before passive models existed.
 
@@ -183,6 +215,8 @@ class LinearPassive(Passive):
             Stiffness [N m/rad], (2, 1).
         damping : casadi.SX
             Damping [N m s/rad], (2, 1).
+        fitted : None
+            Unused.
 
         Returns
         -------
@@ -316,7 +350,7 @@ class RienerEdrich(Passive):
         jac = ca.Function("k_re", [q], [ca.diag(ca.jacobian(self.tissue_torque(q), q))])
         return -np.array(jac(np.zeros(2))).ravel()
 
-    def torque(self, q, dq, stiffness, damping) -> ca.SX:
+    def torque(self, q, dq, stiffness, damping, fitted=None) -> ca.SX:
         """``tau_RE(q) - reflex (stiffness - k_RE) q - damping dq``.
 
         Parameters
@@ -329,6 +363,9 @@ class RienerEdrich(Passive):
             The Gains' stiffness [N m/rad], (2, 1): tissues and reflexes together upright.
         damping : casadi.SX
             Damping (ankle, hip) [N m s/rad], (2, 1).
+        fitted : None
+            Unused: the published curves are fixed; the fit estimates the Gains' stiffness and
+            damping.
 
         Returns
         -------
@@ -369,6 +406,7 @@ class CubicPassive(Passive):
     """
 
     name: ClassVar[str] = "cubic"
+    FITTED: ClassVar[tuple[str, ...]] = ("stiffening", "damping_growth")
     PARAMETERS: ClassVar[tuple[PassiveParameter, ...]] = (
         PassiveParameter("stiffening", "1", 0.0, 10.0, "growth of the secant stiffness at reference_angle"),
         PassiveParameter("reference_angle", "rad", 1e-3, 0.5,
@@ -390,7 +428,7 @@ class CubicPassive(Passive):
     velocity_epsilon: float = 1e-3
     """Smoothing of |dq| [rad/s]: it adds at most b1 eps to the damping at rest."""
 
-    def coefficients(self, stiffness, damping) -> tuple:
+    def coefficients(self, stiffness, damping, fitted=None) -> tuple:
         """``(k2, b1)`` per joint from the Gains' stiffness and damping.
 
         Parameters
@@ -399,6 +437,8 @@ class CubicPassive(Passive):
             k0 (ankle, hip) [N m/rad].
         damping : casadi.SX or array_like
             b0 (ankle, hip) [N m s/rad].
+        fitted : casadi.SX or array_like, optional
+            (stiffening, damping_growth) [1]; default the model's own.
 
         Returns
         -------
@@ -407,10 +447,11 @@ class CubicPassive(Passive):
         b1 : same type as damping
             [N m s^2/rad^2].
         """
-        k2 = (self.stiffening / self.reference_angle**2) * stiffness
-        return k2, (self.damping_growth / self.reference_rate) * damping
+        stiffening, growth = (self.stiffening, self.damping_growth) if fitted is None else (fitted[0], fitted[1])
+        k2 = (stiffening / self.reference_angle**2) * stiffness
+        return k2, (growth / self.reference_rate) * damping
 
-    def torque(self, q, dq, stiffness, damping) -> ca.SX:
+    def torque(self, q, dq, stiffness, damping, fitted=None) -> ca.SX:
         """``-(k0 + k2 q^2) q - (b0 + b1 sqrt(dq^2 + eps^2)) dq``, element-wise.
 
         Parameters
@@ -423,13 +464,16 @@ class CubicPassive(Passive):
             k0 (ankle, hip) [N m/rad], (2, 1).
         damping : casadi.SX
             b0 (ankle, hip) [N m s/rad], (2, 1).
+        fitted : casadi.SX, optional
+            (stiffening, damping_growth) [1], the loop's parameters 9 and 10; default the
+            model's own.
 
         Returns
         -------
         casadi.SX
             The passive torque [N m], (2, 1).
         """
-        k2, b1 = self.coefficients(stiffness, damping)
+        k2, b1 = self.coefficients(stiffness, damping, fitted)
         speed = ca.sqrt(dq**2 + self.velocity_epsilon**2)
         return -(stiffness + k2 * q**2) * q - (damping + b1 * speed) * dq
 

@@ -16,7 +16,9 @@ How a trial is fitted (docs/fit.md gives the measurements behind each choice):
    space-filling points within the bounds, on joblib workers with ``jobs``); the lowest cost wins.
 3. **Whole-trial fit** (``mode="whole-trial"``, the default for a continuous stepped record): one NLP
    over every sample, the node states continuous across step boundaries, kp and kd per step, the
-   passive parameters per step or ``shared`` by all steps, started from the per-step fits.
+   passive parameters per step or ``shared`` by all steps, started from the per-step fits. A
+   nonlinear passive model (``passive="riener-edrich"`` or ``"cubic"``) shares its passive
+   parameters, and its own fitted fields (the cubic's stiffening and damping growth), by all steps.
 4. **Honest results** ([`dipfit.fitting.statistics`][dipfit.fitting.statistics]): standard errors of the free parameters
    only, a flag per parameter (``ok``, ``at_bound``, ``not_identifiable``), a residual whiteness
    test (``Rejected_Model_Mismatch``), AIC and BIC per step and per trial. A failed step has NaN
@@ -32,7 +34,9 @@ import numpy as np
 import pandas as pd
 
 from dipfit._interrupt import watching
+from dipfit._names import PASSIVE
 from dipfit.controller import GAIN_NAMES, ClosedLoop, Gains, GivenShare, Takeover
+from dipfit.controller.passive import passive_by_name
 from dipfit.errors import FitError, UsageError
 from dipfit.fitting import nlp
 from dipfit.fitting.problem import Bounds, Record, ShareSchedule, Step, estimate_schedule
@@ -50,7 +54,8 @@ from dipfit.limits import require_fit_memory
 from dipfit.model import DIP
 from dipfit.progress import Progress
 
-__all__ = ["FitOptions", "FitResult", "GainTable", "fit", "fit_records", "fit_step", "require_linear_passive"]
+__all__ = ["FitOptions", "FitResult", "GainTable", "fit", "fit_records", "fit_step", "parameter_bounds",
+           "parameter_reference"]
 
 IPOPT_STATUS = {
     "Solve_Succeeded": "converged",
@@ -190,9 +195,11 @@ class FitResult:
     message: str
     gains: Gains | None
     se: np.ndarray
-    """Standard errors of the eight parameters, GAIN_NAMES order, SI units (inf: undetermined)."""
+    """Standard errors of the parameters (``names``: the eight gains, then a nonlinear passive
+    model's fitted fields), SI units (inf: undetermined)."""
     correlation: np.ndarray
-    """8 x 8 correlation matrix of the parameters, within [-1, 1] (NaN where undefined)."""
+    """Correlation matrix of the parameters (``names`` x ``names``), within [-1, 1] (NaN where
+    undefined)."""
     flags: dict
     """Per parameter: "ok", "at_bound", "not_identifiable" (or "failed")."""
     rmse_deg: tuple[float, float]
@@ -219,6 +226,23 @@ class FitResult:
     share: np.ndarray | None = None
     """Take-over share z at each sample (None without the take-over)."""
     extra: dict = field(default_factory=dict)
+    names: tuple = GAIN_NAMES
+    """The parameters of ``se``, ``correlation`` and ``flags``: the loop's ``parameter_names``."""
+    passive: dict = field(default_factory=dict)
+    """A nonlinear passive model's fitted fields and their estimates [their units] (empty for the
+    linear and Riener-Edrich models, whose passive parameters are the Gains')."""
+
+    def vector(self) -> np.ndarray:
+        """All estimated parameters in the order of ``names`` [SI] (NaN for a failed step).
+
+        Returns
+        -------
+        numpy.ndarray
+            The eight gains, then the passive model's fitted fields; shape (len(names),).
+        """
+        if not self.success or self.gains is None:
+            return np.full(len(self.names), np.nan)
+        return np.concatenate([self.gains.to_vector(), [self.passive[n] for n in self.names[8:]]])
 
     def to_row(self) -> dict:
         """One row of ``gains.csv``: the contracted columns, then success, message, the flags,
@@ -231,14 +255,16 @@ class FitResult:
             failed step), ``rmse_ankle_deg`` and ``rmse_hip_deg`` [deg], ``cost``, ``status``,
             ``iterations``, ``seconds``, ``success``, ``message``, ``<name>_flag``, ``starts``,
             ``starts_agreeing``, ``aic``, ``bic``, ``whiteness_p``, ``lowband_excess``,
-            ``noise_sd_deg`` [deg] and ``share_mean`` (NaN without the take-over).
+            ``noise_sd_deg`` [deg] and ``share_mean`` (NaN without the take-over); then, for a
+            nonlinear passive model's fitted fields, ``<name>``, ``<name>_se`` and
+            ``<name>_flag``.
         """
         ok = self.success and self.gains is not None
-        values = self.gains.to_vector() if ok else np.full(8, np.nan)
-        se = self.se if ok else np.full(8, np.nan)
+        values = self.vector()
+        se = self.se if ok else np.full(len(self.names), np.nan)
         row = {"frequency_hz": self.frequency}
-        row.update(dict(zip(GAIN_NAMES, values, strict=True)))
-        row.update({f"{n}_se": v for n, v in zip(GAIN_NAMES, se, strict=True)})
+        row.update(dict(zip(GAIN_NAMES, values[:8], strict=True)))
+        row.update({f"{n}_se": v for n, v in zip(GAIN_NAMES, se[:8], strict=True)})
         row.update({"rmse_ankle_deg": self.rmse_deg[0], "rmse_hip_deg": self.rmse_deg[1], "cost": self.cost,
                     "status": self.status, "iterations": self.iterations, "seconds": self.seconds,
                     "success": self.success, "message": self.message})
@@ -247,6 +273,9 @@ class FitResult:
                     "bic": self.bic, "whiteness_p": self.whiteness_p, "lowband_excess": self.lowband_excess,
                     "noise_sd_deg": float(np.degrees(self.noise_sd)),
                     "share_mean": float(np.mean(self.share)) if self.share is not None else np.nan})
+        for j, name in enumerate(self.names[8:], start=8):
+            row.update({name: values[j], f"{name}_se": se[j],
+                        f"{name}_flag": self.flags.get(name, "failed") if ok else "failed"})
         return row
 
     def __repr__(self) -> str:
@@ -276,14 +305,16 @@ class GainTable:
         The bounds the fit used (drawn by [`plot`][dipfit.fitting.api.GainTable.plot]).
     notes : tuple of str
         What the fit had to say (e.g. why the whole-trial fit was not used).
+    passive : str
+        The passive model fitted (default ``"linear"``).
     """
 
     def __init__(self, results: list[FitResult], *, mode: str = "per-step", schedule: ShareSchedule | None = None,
                  aic: float = float("nan"), bic: float = float("nan"), seconds: float = float("nan"),
-                 bounds: Bounds | None = None, notes: tuple = ()) -> None:
+                 bounds: Bounds | None = None, notes: tuple = (), passive: str = "linear") -> None:
         self.results = list(results)
         self.mode, self.schedule, self.aic, self.bic, self.seconds = mode, schedule, aic, bic, seconds
-        self.bounds, self.notes = bounds, tuple(notes)
+        self.bounds, self.notes, self.passive = bounds, tuple(notes), passive
 
     def to_dataframe(self) -> pd.DataFrame:
         """The table of ``gains.csv``.
@@ -301,12 +332,13 @@ class GainTable:
         Returns
         -------
         pandas.DataFrame
-            64 rows per step, one per ordered pair of parameters (GAIN_NAMES).
+            64 rows per step, one per ordered pair of parameters (GAIN_NAMES; more with a
+            nonlinear passive model's fitted fields).
         """
         rows = []
         for r in self.results:
-            for i, a in enumerate(GAIN_NAMES):
-                for j, b in enumerate(GAIN_NAMES):
+            for i, a in enumerate(r.names):
+                for j, b in enumerate(r.names):
                     rows.append({"frequency_hz": r.frequency, "parameter_a": a, "parameter_b": b,
                                  "correlation": r.correlation[i, j] if r.success else np.nan})
         return pd.DataFrame(rows)
@@ -341,7 +373,8 @@ class GainTable:
 
     def __repr__(self) -> str:
         ok = sum(r.success for r in self.results)
-        return (f"GainTable({len(self.results)} steps, {ok} fitted, mode {self.mode}, AIC {self.aic:.1f}, "
+        joints = "" if self.passive == "linear" else f", {self.passive} passive joints"
+        return (f"GainTable({len(self.results)} steps, {ok} fitted, mode {self.mode}{joints}, AIC {self.aic:.1f}, "
                 f"{self.seconds:.1f} s)")
 
     def _repr_html_(self) -> str:
@@ -374,7 +407,7 @@ class _Problem:
             raise FitError(f"records sampled at different rates {sorted(dts)} s cannot be fitted together; resample")
         self.dt = dts.pop()
         self.events, self.event_index = _event_specs(records, schedule, self.dt) if timed_events else ((), ())
-        self.layout, runs = nlp.layout(records, offsets, self.n_steps, self.shared, len(self.events))
+        self.layout, runs = nlp.layout(records, offsets, self.n_steps, self.shared, len(self.events), len(p_ref))
         self._runs = runs
         self._solvers: dict[float, object] = {}
         #: Where long solves report their iterations, and what they are called there.
@@ -382,7 +415,8 @@ class _Problem:
         self.label = (f"{records[0].steps[0].frequency:.2f} Hz" if self.n_steps == 1 else
                       f"{self.n_steps} steps, {sum(r.n for r in records)} samples")
         self.set_schedule(schedule)
-        lower, upper = np.asarray(bounds.lower) / p_ref, np.asarray(bounds.upper) / p_ref
+        lower, upper = parameter_bounds(loop, bounds)
+        lower, upper = lower / p_ref, upper / p_ref
         self.lbw, self.ubw = np.full(self.layout.size, -np.inf), np.full(self.layout.size, np.inf)
         for k in range(self.n_steps):
             self.lbw[self.layout.params[k]], self.ubw[self.layout.params[k]] = lower, upper
@@ -445,7 +479,7 @@ class _Problem:
         return best
 
     def params_of(self, w: np.ndarray) -> np.ndarray:
-        """(n_steps, 8) scaled parameters of a solution."""
+        """(n_steps, n_params) scaled parameters of a solution."""
         return w[self.layout.params]
 
     def nodes_of(self, w: np.ndarray, b: int) -> np.ndarray:
@@ -502,6 +536,7 @@ def _space_filling(n: int, lower: np.ndarray, upper: np.ndarray, seed: int) -> n
 def _assess(problem: _Problem, solved: _Solved, seconds: float, starts: int, agreeing: int) -> list[FitResult]:
     """FitResults of a solve: standard errors, flags, whiteness and information criteria per step."""
     lay, p_ref, options = problem.layout, problem.p_ref, problem.options
+    names, npar = problem.loop.parameter_names, len(p_ref)
     s_all = problem.params_of(solved.w)
     converged = solved.status in SUCCESS_STATUSES
     finite = bool(np.all(np.isfinite(solved.w)))
@@ -529,10 +564,11 @@ def _assess(problem: _Problem, solved: _Solved, seconds: float, starts: int, agr
                                     u=tuple(solved.w[lay.events[e]] for e in mine))
             jac[:, nlp.NX * b : nlp.NX * (b + 1)] = local[:, : nlp.NX]
             for kk, k in enumerate(steps):
-                for j in range(8):  # d/dp = d/ds / p_ref; shared entries sum over the steps
-                    jac[:, n_x0 + lay.params[k, j]] += local[:, nlp.NX + 8 * kk + j] / p_ref[j]
+                for j in range(npar):  # d/dp = d/ds / p_ref; shared entries sum over the steps
+                    jac[:, n_x0 + lay.params[k, j]] += local[:, nlp.NX + npar * kk + j] / p_ref[j]
             for c, e in enumerate(mine):  # d/dt_e = d/du / window length
-                jac[:, n_x0 + lay.events[e]] = local[:, nlp.NX + 8 * len(record.steps) + c] / problem.events[e].length
+                column = nlp.NX + npar * len(record.steps) + c
+                jac[:, n_x0 + lay.events[e]] = local[:, column] / problem.events[e].length
         jac_rows.append(jac)
         residuals.append((nodes[0:2].T - record.q).ravel())
         fits.append((record, nodes))
@@ -579,7 +615,7 @@ def _assess(problem: _Problem, solved: _Solved, seconds: float, starts: int, agr
                 se = np.sqrt(np.diag(cov_p))
             estimate = s_all[k] * p_ref
             flags = {}
-            for j, name in enumerate(GAIN_NAMES):
+            for j, name in enumerate(names):
                 if at_bound[index[j]]:
                     flags[name] = "at_bound"
                 elif (undetermined[index[j]] or coupled[index[j]] or not np.isfinite(se[j])
@@ -603,10 +639,10 @@ def _assess(problem: _Problem, solved: _Solved, seconds: float, starts: int, agr
             share = record.stage_inputs(problem.schedule)[:, 4] if problem.schedule is not None else None
             results.append(FitResult(
                 frequency=step.frequency, success=success, status=status, message=message,
-                gains=Gains.from_vector(estimate) if success else None,
-                se=se if success else np.full(8, np.nan),
-                correlation=correlation_of(cov_p) if success else np.full((8, 8), np.nan),
-                flags=flags if success else dict.fromkeys(GAIN_NAMES, "failed"),
+                gains=Gains.from_vector(estimate[:8]) if success else None,
+                se=se if success else np.full(npar, np.nan),
+                correlation=correlation_of(cov_p) if success else np.full((npar, npar), np.nan),
+                flags=flags if success else dict.fromkeys(names, "failed"),
                 rmse_deg=tuple(np.degrees(rmse)), cost=0.5 * rss / nlp.SIGMA_REF**2, iterations=solved.iterations,
                 seconds=seconds, time=step.time, measured=measured, fitted=fitted,
                 noise_sd=float(np.sqrt(sigma2)) if finite else np.nan, starts=starts, starts_agreeing=agreeing,
@@ -614,9 +650,10 @@ def _assess(problem: _Problem, solved: _Solved, seconds: float, starts: int, agr
                 share=None if share is None else np.append(share, share[-1])[sel],
                 extra={"explained_variance": float(explained), "noise_colouring": max(colouring),
                        "x0": nodes[:, sel[0]], "nodes": nodes[:, sel],
-                       "shared": [GAIN_NAMES[j] for j in problem.shared],
+                       "shared": [names[j] for j in problem.shared],
                        "estimate_if_failed": None if success else estimate,
                        "schedule": schedule, "event_se_s": event_se, "event_at_window_edge": event_edge},
+                names=names, passive=dict(zip(names[8:], estimate[8:].tolist(), strict=True)) if success else {},
             ))
     return results
 
@@ -628,7 +665,7 @@ def _agreeing(best: np.ndarray, candidates: list[np.ndarray], se_scaled: np.ndar
 
 
 def _solve_from(problem: _Problem, starts: list[np.ndarray], nodes=None, progress=None) -> tuple[_Solved, list]:
-    """Solve from each start (scaled parameters per step, (n_steps, 8)); the lowest converged
+    """Solve from each start (scaled parameters per step, (n_steps, n_params)); the lowest converged
     cost wins. Returns (best, the converged parameter vectors)."""
     best, converged = None, []
     for k, s0 in enumerate(starts):
@@ -656,14 +693,16 @@ def fit_records(loop: ClosedLoop, records: list[Record], *, schedule: ShareSched
     schedule : ShareSchedule, optional
         The take-over share (None: zero; loops without the take-over ignore it).
     shared : sequence of str
-        Parameter names common to all steps.
+        Parameter names common to all steps (a nonlinear passive model's fitted fields always
+        are).
     bounds : Bounds, optional
         Default [`Bounds.physiological`][dipfit.fitting.problem.Bounds.physiological] of the
-        loop's body.
+        loop's body (a passive model's fitted fields: their ``PARAMETERS`` bounds).
     options : FitOptions, optional
         Solver settings and the tests' thresholds (default ``FitOptions()``).
-    starts : list of arrays (n_steps, 8), optional
-        Starting parameters [SI]; default the body's default gains.
+    starts : list of arrays (n_steps, 8) or (n_steps, n_params), optional
+        Starting parameters [SI]; default the body's default gains (and the passive model's own
+        fitted fields).
     nodes : list of arrays (4, n), optional
         Node seeds per record (default from the data).
     timed_events : bool
@@ -681,24 +720,24 @@ def fit_records(loop: ClosedLoop, records: list[Record], *, schedule: ShareSched
     Raises
     ------
     FitError
-        If the loop's passive joints are not the linear ones, a name in ``shared`` is not a
-        parameter, or the records are sampled at different rates.
+        If a name in ``shared`` is not a parameter, or the records are sampled at different
+        rates.
     """
-    require_linear_passive(loop.passive)
     options = options or FitOptions()
     body = loop.dip.body
     bounds = bounds or Bounds.physiological(body, loop.dip.gravity)
-    unknown = [name for name in shared if name not in GAIN_NAMES]
+    names = loop.parameter_names
+    unknown = [name for name in shared if name not in names]
     if unknown:
-        raise FitError(f"shared: unknown parameters {unknown}; the parameters are {', '.join(GAIN_NAMES)}")
-    shared_index = tuple(sorted(GAIN_NAMES.index(name) for name in shared))
-    p_ref = Gains.default_for(body, gravity=loop.dip.gravity).to_vector()
+        raise FitError(f"shared: unknown parameters {unknown}; the parameters are {', '.join(names)}")
+    shared_index = tuple(sorted({names.index(name) for name in (*shared, *loop.passive.FITTED)}))
+    p_ref = parameter_reference(loop)
     start_time = time.perf_counter()
     problem = _Problem(loop, records, schedule, shared_index, bounds, options, p_ref, timed_events)
     problem.progress = progress
     n_steps = problem.n_steps
     starts = [np.tile(p_ref, (n_steps, 1))] if starts is None else starts
-    scaled = [np.asarray(s, float).reshape(n_steps, 8) / p_ref for s in starts]
+    scaled = [_full_start(loop, s, n_steps) / p_ref for s in starts]
     best, converged = _solve_from(problem, scaled, nodes, progress)
     results = _assess(problem, best, time.perf_counter() - start_time, len(scaled), 1)
     if converged and results[0].success:
@@ -712,28 +751,78 @@ def fit_records(loop: ClosedLoop, records: list[Record], *, schedule: ShareSched
     return results, problem, best
 
 
+def parameter_reference(loop: ClosedLoop) -> np.ndarray:
+    """The scale of each of the loop's parameters in the NLP [SI]: the body's default gains, then
+    a nonlinear passive model's fitted fields at their class defaults (1 where that is 0).
+
+    Parameters
+    ----------
+    loop : ClosedLoop
+        The loop to fit.
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape (loop.n_params,), in the order of ``loop.parameter_names``.
+    """
+    gains = Gains.default_for(loop.dip.body, gravity=loop.dip.gravity).to_vector()
+    defaults = type(loop.passive)().fitted_values()
+    return np.concatenate([gains, np.where(np.abs(defaults) > 0, np.abs(defaults), 1.0)])
+
+
+def parameter_bounds(loop: ClosedLoop, bounds: Bounds) -> tuple[np.ndarray, np.ndarray]:
+    """Lower and upper bounds of all the loop's parameters [SI]: ``bounds`` for the eight gains,
+    the passive model's ``PARAMETERS`` bounds for its fitted fields.
+
+    Parameters
+    ----------
+    loop : ClosedLoop
+        The loop to fit.
+    bounds : Bounds
+        The gains' bounds.
+
+    Returns
+    -------
+    lower, upper : numpy.ndarray
+        Shape (loop.n_params,) each.
+    """
+    extra = loop.passive.fitted_parameters()
+    return (np.concatenate([np.asarray(bounds.lower, float), [p.lower for p in extra]]),
+            np.concatenate([np.asarray(bounds.upper, float), [p.upper for p in extra]]))
+
+
+def _full_start(loop: ClosedLoop, start, n_steps: int) -> np.ndarray:
+    """A start (n_steps, n_params) [SI] from one of 8 gains per step (the passive model's own
+    fitted fields appended) or of all the loop's parameters."""
+    start = np.atleast_2d(np.asarray(start, float))
+    if start.shape[-1] == 8 < loop.n_params:
+        start = np.hstack([start, np.tile(loop.passive.fitted_values(), (start.shape[0], 1))])
+    return start.reshape(n_steps, loop.n_params)
+
+
 def _needs_starts(result: FitResult, neighbours: list[FitResult]) -> bool:
     """A step gets further starts when it failed, ends on a bound, or disagrees with both
-    converged neighbours by more than four standard errors in two or more parameters."""
-    if not result.success or "at_bound" in result.flags.values():
+    converged neighbours by more than four standard errors in two or more parameters (the eight
+    gains: a passive model's fitted fields, shared in the whole trial, may rest on a bound)."""
+    if not result.success or "at_bound" in [result.flags[n] for n in GAIN_NAMES]:
         return True
     good = [n for n in neighbours if n is not None and n.success]
     if len(good) < 1:
         return False
-    mine = result.gains.to_vector()
+    mine = result.vector()
     disagree = []
     for n in good:
-        z = np.abs(mine - n.gains.to_vector()) / np.sqrt(result.se**2 + n.se**2)
+        z = np.abs(mine - n.vector()) / np.sqrt(result.se**2 + n.se**2)
         disagree.append(np.sum(z > 4) >= 2)
     return all(disagree)
 
 
 def _further_starts(problem_starts: list[np.ndarray], result: FitResult, neighbours, p_ref, bounds, options, k):
     """Starts (SI) for a step that needs them: both neighbours, the defaults, space-filling points."""
-    starts = [n.gains.to_vector() for n in neighbours if n is not None and n.success]
+    starts = [n.vector() for n in neighbours if n is not None and n.success]
     starts.append(p_ref.copy())
-    lower, upper = np.asarray(bounds.lower) / p_ref, np.asarray(bounds.upper) / p_ref
-    starts += list(_space_filling(options.starts, lower, upper, options.seed + k) * p_ref)
+    lower, upper = bounds
+    starts += list(_space_filling(options.starts, lower / p_ref, upper / p_ref, options.seed + k) * p_ref)
     return starts
 
 
@@ -753,8 +842,7 @@ def _refit_step(loop: ClosedLoop, step: Step, schedule, bounds: Bounds, options:
         candidate = _assess(problem, solved, 0.0, 1, 1)[0]
         if not candidate.success:
             continue
-        if best.success and _agreeing(best.gains.to_vector() / p_ref, [candidate.gains.to_vector() / p_ref],
-                                      best.se / p_ref):
+        if best.success and _agreeing(best.vector() / p_ref, [candidate.vector() / p_ref], best.se / p_ref):
             agreeing += 1
             break  # found again from elsewhere: the best solution stands
         if not best.success or candidate.cost < best.cost:
@@ -772,29 +860,11 @@ def _refit_job(args):
     return _refit_step(_loop_from_spec(loop_spec), step, schedule, bounds, options, p_ref, current, candidates)
 
 
-def require_linear_passive(passive) -> None:
-    """Refuse a nonlinear passive model: the NLP identifies the paper's linear spring-damper only.
-
-    Parameters
-    ----------
-    passive : str or Passive
-        The passive model, by name or as the loop's object.
-
-    Raises
-    ------
-    FitError
-        When it is not the linear model (one line, naming the model and the fix).
-    """
-    name = passive if isinstance(passive, str) else getattr(passive, "name", type(passive).__name__)
-    if name != "linear":
-        raise FitError(f"fitting the {name} passive model is not implemented yet: fit with passive='linear'")
-
-
 def _loop_spec(loop: ClosedLoop) -> dict:
     base = loop.strategy.base if isinstance(loop.strategy, GivenShare) else loop.strategy
     return {"body": loop.dip.body.to_dict(), "gravity": loop.dip.gravity, "saturation": loop.saturation,
             "strategy": base if loop.saturation else "takeover", "sharpness": loop.sharpness,
-            "bos": loop.bos, "gains": loop.gains.to_vector().tolist()}
+            "bos": loop.bos, "gains": loop.gains.to_vector().tolist(), "passive": loop.passive}
 
 
 def _loop_from_spec(spec: dict) -> ClosedLoop:
@@ -802,7 +872,7 @@ def _loop_from_spec(spec: dict) -> ClosedLoop:
 
     dip = DIP(Body.from_dict(spec["body"]), gravity=spec["gravity"])
     return ClosedLoop(dip, Gains.from_vector(spec["gains"]), saturation=spec["saturation"], strategy=spec["strategy"],
-                      sharpness=spec["sharpness"], bos=spec["bos"], memory="input")
+                      sharpness=spec["sharpness"], bos=spec["bos"], memory="input", passive=spec["passive"])
 
 
 def _with_more_starts(loop, steps, results, schedule, bounds, options, p_ref, progress) -> list[FitResult]:
@@ -818,7 +888,7 @@ def _with_more_starts(loop, steps, results, schedule, bounds, options, p_ref, pr
     jobs = []
     for k in todo:
         neighbours = [results[k - 1] if k > 0 else None, results[k + 1] if k + 1 < len(steps) else None]
-        candidates = _further_starts([], results[k], neighbours, p_ref, bounds, options, k)
+        candidates = _further_starts([], results[k], neighbours, p_ref, parameter_bounds(loop, bounds), options, k)
         jobs.append((steps[k], results[k], candidates))
     if options.jobs > 1:
         from joblib import Parallel, delayed
@@ -835,18 +905,18 @@ def _with_more_starts(loop, steps, results, schedule, bounds, options, p_ref, pr
     return results
 
 
-def _fitting_loop(body, *, saturation: bool, strategy, bos, options: FitOptions) -> ClosedLoop:
+def _fitting_loop(body, *, saturation: bool, strategy, bos, options: FitOptions, passive="linear") -> ClosedLoop:
     return ClosedLoop(DIP(body), saturation=saturation, strategy=strategy, bos=bos,
-                      sharpness=options.sharpness if saturation else None, memory="input")
+                      sharpness=options.sharpness if saturation else None, memory="input", passive=passive)
 
 
 def _has_takeover(loop: ClosedLoop) -> bool:
     return isinstance(loop.strategy, GivenShare) and isinstance(loop.strategy.base, Takeover)
 
 
-def fit(trial, *, steps=None, saturation: bool = True, strategy="takeover", mode: str = "auto", shared=(),
+def fit(trial, *, steps=None, saturation: bool = True, strategy="takeover", mode: str = "auto", shared=None,
         bounds: Bounds | None = None, options: FitOptions | None = None, bos: str = "functional",
-        passive: str = "linear", progress: Progress | None = None) -> GainTable:
+        passive="linear", progress: Progress | None = None) -> GainTable:
     """Fit the closed loop to a trial: kp, kd, stiffness and damping per frequency step (eq. 4).
 
     Parameters
@@ -862,8 +932,10 @@ def fit(trial, *, steps=None, saturation: bool = True, strategy="takeover", mode
     mode : str
         ``"whole-trial"``: one NLP over the continuous record; ``"per-step"``: each step on its
         own; ``"auto"`` (default): whole-trial for a continuous stepped record.
-    shared : sequence of str
+    shared : sequence of str, optional
         Parameters common to all steps (whole-trial mode; ``PASSIVE`` for the passive ones).
+        Default none for the linear passive joints, ``PASSIVE`` for a nonlinear model (whose
+        fitted fields are always shared).
     bounds : Bounds, optional
         Default [`Bounds.physiological`][dipfit.fitting.problem.Bounds.physiological] of the
         subject.
@@ -871,9 +943,12 @@ def fit(trial, *, steps=None, saturation: bool = True, strategy="takeover", mode
         Solver settings, starts and the tests' thresholds.
     bos : str
         Base of support of the loop (``"functional"`` or ``"foot"``).
-    passive : str
-        The passive joints: only ``"linear"`` (the paper's) can be fitted yet; the nonlinear
-        models (``"riener-edrich"``, ``"cubic"``) are refused.
+    passive : str or Passive
+        The passive joints: ``"linear"`` (the paper's, default), ``"riener-edrich"`` or
+        ``"cubic"`` (or a [`Passive`][dipfit.controller.passive.Passive] object with its fixed
+        fields). A nonlinear model's passive parameters are shared by all steps of the whole
+        trial by default, and its ``FITTED`` fields (the cubic's stiffening and damping growth)
+        are estimated beside the gains, with their own columns in the table.
     progress : Progress, optional
         Called after each step and during long solves.
 
@@ -885,7 +960,7 @@ def fit(trial, *, steps=None, saturation: bool = True, strategy="takeover", mode
     Raises
     ------
     FitError
-        If ``passive`` is not ``"linear"``, ``mode`` is unknown, there is no step to fit,
+        If ``passive`` is unknown, ``mode`` is unknown, there is no step to fit,
         ``mode="whole-trial"`` is asked for a record that is not continuous, ``shared`` is given
         without the whole-trial mode, or the steps have more samples than a fit is built for or
         than this machine has memory for.
@@ -902,16 +977,17 @@ def fit(trial, *, steps=None, saturation: bool = True, strategy="takeover", mode
     options = options or FitOptions()
     if mode not in ("auto", "whole-trial", "per-step"):
         raise FitError(f"mode = {mode!r}: choose 'whole-trial', 'per-step' or 'auto'")
-    require_linear_passive(passive)
+    if isinstance(passive, str):
+        passive = passive_by_name(passive)  # an unknown name: one line, before the trial is read
     if isinstance(trial, (str, Path)):
         trial = read_trial(trial)  # a path: read and check it first
     elif not isinstance(trial, Trial):
         raise UsageError(f"fit needs a Trial (dp.read_trial(path)) or a trial's path, got a {type(trial).__name__}")
     started = time.perf_counter()
     body = trial.body
-    loop = _fitting_loop(body, saturation=saturation, strategy=strategy, bos=bos, options=options)
+    loop = _fitting_loop(body, saturation=saturation, strategy=strategy, bos=bos, options=options, passive=passive)
     bounds = bounds or Bounds.physiological(body)
-    p_ref = Gains.default_for(body).to_vector()
+    p_ref = parameter_reference(loop)
     step_list = trial.fit_steps(steps)
     if not step_list:
         raise FitError(f"{trial.path}: no step to fit")
@@ -932,12 +1008,14 @@ def fit(trial, *, steps=None, saturation: bool = True, strategy="takeover", mode
         notes.append(str(exc))
     whole = mode == "whole-trial" or (mode == "auto" and continuous and len(step_list) > 1)
     require_fit_memory(step_list, str(trial.path), joint=whole, rate=trial.sampling_rate)
+    if shared is None:
+        shared = () if loop.passive.linear or not whole else PASSIVE
     if shared and not whole:
         raise FitError(f"shared parameters {list(shared)} need the whole-trial mode (a continuous record)")
 
     # 1. Per-step fits, each from its predecessor's estimate (or the defaults).
     results: list[FitResult] = []
-    guess = p_ref.copy()
+    guess = np.concatenate([Gains.default_for(body).to_vector(), loop.passive.fitted_values()])
     for k, step in enumerate(step_list):
         record = Record.of_step(step, schedule)
         step_results, problem, _ = fit_records(loop, [record], schedule=schedule, bounds=bounds, options=options,
@@ -946,7 +1024,7 @@ def fit(trial, *, steps=None, saturation: bool = True, strategy="takeover", mode
         schedule = _timed_schedule(schedule, step_list[: k + 1], results + step_results)
         results.append(step_results[0])
         if results[-1].success:
-            guess = results[-1].gains.to_vector()
+            guess = results[-1].vector()
         if progress is not None:
             r = results[-1]
             state = "ok" if r.success else "FAILED: " + r.message
@@ -963,7 +1041,7 @@ def fit(trial, *, steps=None, saturation: bool = True, strategy="takeover", mode
                 progress(len(step_list), len(step_list), why)
         aic, bic = _trial_criteria(results)
         return GainTable(results, mode="per-step", schedule=schedule, aic=aic, bic=bic,
-                         seconds=time.perf_counter() - started, bounds=bounds, notes=notes)
+                         seconds=time.perf_counter() - started, bounds=bounds, notes=notes, passive=loop.passive_name)
 
     if not whole:
         return per_step_table()
@@ -979,7 +1057,7 @@ def fit(trial, *, steps=None, saturation: bool = True, strategy="takeover", mode
     # 2. The whole trial in one NLP, started from the per-step fits.
     if progress is not None:
         progress(len(step_list), len(step_list), "whole-trial fit over every sample")
-    start = np.array([r.gains.to_vector() if r.success else np.nan * p_ref for r in results])
+    start = np.array([r.vector() if r.success else np.nan * p_ref for r in results])
     for k in range(len(start)):  # failed steps start from the nearest fitted one, or the defaults
         if not np.all(np.isfinite(start[k])):
             fitted = [j for j in range(len(start)) if results[j].success]
@@ -1009,7 +1087,7 @@ def fit(trial, *, steps=None, saturation: bool = True, strategy="takeover", mode
     k_free = len(problem.shared) + len(problem.layout.own) * problem.n_steps + nlp.NX
     aic, bic = information_criteria(rss, n_obs, k_free)
     return GainTable(whole_results, mode="whole-trial", schedule=schedule, aic=aic, bic=bic,
-                     seconds=time.perf_counter() - started, bounds=bounds, notes=notes)
+                     seconds=time.perf_counter() - started, bounds=bounds, notes=notes, passive=loop.passive_name)
 
 
 def _timed_schedule(schedule: ShareSchedule | None, steps: list[Step], results: list[FitResult]):
@@ -1045,7 +1123,7 @@ def _trial_criteria(results: list[FitResult]) -> tuple[float, float]:
         return float("nan"), float("nan")
     rss = sum(float(np.sum((r.fitted - r.measured) ** 2)) for r in ok)
     n_obs = sum(r.measured.size for r in ok)
-    k = sum(8 + nlp.NX for _ in ok)
+    k = sum(r.se.size + nlp.NX for r in ok)
     return information_criteria(rss, n_obs, k)
 
 
@@ -1087,12 +1165,9 @@ def fit_step(step: Step, body=None, *, gains0: Gains | None = None, bounds: Boun
     Raises
     ------
     FitError
-        If neither ``body`` nor ``loop`` is given, the loop's passive joints are not the linear
-        ones (or the fit refuses the step).
+        If neither ``body`` nor ``loop`` is given (or the fit refuses the step).
     """
     options = options or FitOptions()
-    if loop is not None:
-        require_linear_passive(loop.passive)
     if loop is None:
         if body is None:
             raise FitError("fitting needs a body or a closed loop")

@@ -55,8 +55,9 @@ THREADS = max(1, min(2, os.cpu_count() or 1))
 def blocks(loop: ClosedLoop, dt: float, p_ref: tuple[float, ...]) -> tuple[ca.Function, ca.Function]:
     """Compiled per-interval functions: phi(x, r, s) -> x_next and jphi -> (x_next, [A | B | C]).
 
-    ``r`` holds the loop's inputs at the three RK4 stages (3 n_inputs values), ``s`` the eight
-    parameters scaled by ``p_ref``; C (n_x x 3) is d x_next / d (share at the three stages), for
+    ``r`` holds the loop's inputs at the three RK4 stages (3 n_inputs values), ``s`` the loop's
+    parameters (``ClosedLoop.parameter_names``: the eight gains, then a nonlinear passive model's
+    fitted fields) scaled by ``p_ref``; C (n_x x 3) is d x_next / d (share at the three stages), for
     a loop whose take-over share is an input (5 inputs), and absent otherwise.
 
     Parameters
@@ -65,8 +66,8 @@ def blocks(loop: ClosedLoop, dt: float, p_ref: tuple[float, ...]) -> tuple[ca.Fu
         The closed loop whose ODE is integrated.
     dt : float
         Sampling interval [s]: one RK4 step.
-    p_ref : tuple of float (8,)
-        Reference parameters [SI] (GAIN_NAMES order) that scale ``s``.
+    p_ref : tuple of float (n_params,)
+        Reference parameters [SI] (the loop's ``parameter_names`` order) that scale ``s``.
 
     Returns
     -------
@@ -80,7 +81,7 @@ def blocks(loop: ClosedLoop, dt: float, p_ref: tuple[float, ...]) -> tuple[ca.Fu
     ni, nx = loop.n_inputs, loop.n_states
     x = ca.SX.sym("x", nx)
     r = ca.SX.sym("r", 3 * ni)
-    s = ca.SX.sym("s", 8)
+    s = ca.SX.sym("s", len(p_ref))
     xn = rk4(loop.ode_fn, x, r[0:ni], r[ni:2 * ni], r[2 * ni:3 * ni], s * ca.DM(p_ref), dt)
     phi = ca.Function("fit_phi", [x, r, s], [xn])
     # [A | B | C]: d x_next / d (x, s, the share at the three stages); C is zero without a share.
@@ -88,11 +89,11 @@ def blocks(loop: ClosedLoop, dt: float, p_ref: tuple[float, ...]) -> tuple[ca.Fu
     wrt = ca.vertcat(x, s, *shares)
     jphi = ca.Function("fit_jphi", [x, r, s], [xn, ca.densify(ca.jacobian(xn, wrt))])
     # nlpsol differentiates the externals once, for the final multipliers: ship phi's Jacobian.
-    return tuple(compiled_all([phi, jphi, phi.jacobian()], f"fit_blocks_{nx}_{ni}", flags=("-O1",))[:2])
+    return tuple(compiled_all([phi, jphi, phi.jacobian()], f"fit_blocks_{nx}_{ni}_{len(p_ref)}", flags=("-O1",))[:2])
 
 
 def block_width(loop: ClosedLoop) -> int:
-    """Columns of jphi's block: n_x + 8 (+ 3 for the share at the stages).
+    """Columns of jphi's block: n_x + n_params (+ 3 for the share at the stages).
 
     Parameters
     ----------
@@ -104,7 +105,7 @@ def block_width(loop: ClosedLoop) -> int:
     int
         The block's width.
     """
-    return loop.n_states + 8 + (3 if loop.n_inputs > 4 else 0)
+    return loop.n_states + loop.n_params + (3 if loop.n_inputs > 4 else 0)
 
 
 @dataclass(frozen=True)
@@ -168,9 +169,9 @@ class Layout:
     """Where things sit in the decision vector w.
 
     w = [shared parameters, the own parameters of each step, the events' u, then the node states
-    of each record (4 x n, by node)]. ``params[k]`` holds the index in w of each of step k's eight
-    scaled parameters (GAIN_NAMES order); ``events[e]`` the index of event e's u; ``nodes[b]`` the
-    index of record b's first node state.
+    of each record (4 x n, by node)]. ``params[k]`` holds the index in w of each of step k's
+    ``n_params`` scaled parameters (the loop's ``parameter_names`` order); ``events[e]`` the index
+    of event e's u; ``nodes[b]`` the index of record b's first node state.
 
     Parameters
     ----------
@@ -179,15 +180,18 @@ class Layout:
     n_steps : int
         Steps over all records.
     shared : tuple of int
-        Indices in GAIN_NAMES of the parameters common to all steps.
+        Indices in the parameter names of the parameters common to all steps.
     n_events : int
         Mode changes whose time is a decision variable, default 0.
+    n_params : int
+        Parameters of a step (the loop's ``n_params``), default 8.
     """
 
-    def __init__(self, sizes: tuple[int, ...], n_steps: int, shared: tuple[int, ...], n_events: int = 0) -> None:
-        own = [j for j in range(8) if j not in shared]
+    def __init__(self, sizes: tuple[int, ...], n_steps: int, shared: tuple[int, ...], n_events: int = 0,
+                 n_params: int = 8) -> None:
+        own = [j for j in range(n_params) if j not in shared]
         self.shared, self.own, self.n_steps = tuple(shared), own, n_steps
-        self.params = np.empty((n_steps, 8), dtype=int)
+        self.params = np.empty((n_steps, n_params), dtype=int)
         self.params[:, list(shared)] = np.arange(len(shared))
         offset = len(shared)
         for k in range(n_steps):
@@ -231,7 +235,7 @@ def _runs(values: np.ndarray) -> tuple[tuple[int, int], ...]:
 
 
 def layout(records: list[Record], step_offsets: list[int], n_steps: int, shared: tuple[int, ...],
-           n_events: int = 0) -> tuple[Layout, tuple]:
+           n_events: int = 0, n_params: int = 8) -> tuple[Layout, tuple]:
     """(Layout, per-record runs of global step indices) for records whose steps start at the
     global step indices ``step_offsets``.
 
@@ -244,9 +248,11 @@ def layout(records: list[Record], step_offsets: list[int], n_steps: int, shared:
     n_steps : int
         Steps over all records.
     shared : tuple of int
-        Indices in GAIN_NAMES of the parameters common to all steps.
+        Indices in the parameter names of the parameters common to all steps.
     n_events : int
         Timed mode changes, default 0.
+    n_params : int
+        Parameters of a step, default 8.
 
     Returns
     -------
@@ -256,7 +262,7 @@ def layout(records: list[Record], step_offsets: list[int], n_steps: int, shared:
         Per record, the (global step, count) run lengths of its intervals' steps.
     """
     runs = tuple(_runs(rec.interval_step + off) for rec, off in zip(records, step_offsets, strict=True))
-    return Layout(tuple(r.n for r in records), n_steps, tuple(shared), n_events), runs
+    return Layout(tuple(r.n for r in records), n_steps, tuple(shared), n_events, n_params), runs
 
 
 #: Called with the iteration count after every Ipopt iteration of any fit (None: nothing). The
@@ -307,8 +313,8 @@ def solver(loop: ClosedLoop, dt: float, p_ref: tuple[float, ...], sizes: tuple[i
            runs: tuple, n_steps: int, shared: tuple[int, ...], ipopt: tuple, events: tuple = (),
            damping: float = 0.0) -> ca.Function:
     """An Ipopt solver for records of ``sizes`` samples whose intervals use the steps of ``runs``
-    (per record, (global step, count) pairs), with the parameters ``shared`` (indices in
-    GAIN_NAMES) common to all steps and the mode changes ``events``
+    (per record, (global step, count) pairs), with the parameters ``shared`` (indices in the
+    loop's ``parameter_names``) common to all steps and the mode changes ``events``
     ([`EventSpec`][dipfit.fitting.nlp.EventSpec]) timed by the NLP. Its parameter vector is each
     record's data, concatenated: vec of the 2 x n measured angles, then vec of the
     3 n_inputs x (n - 1) stage inputs.
@@ -321,7 +327,7 @@ def solver(loop: ClosedLoop, dt: float, p_ref: tuple[float, ...], sizes: tuple[i
         A loop with the body's four states (``memory="input"``).
     dt : float
         Sampling interval [s].
-    p_ref : tuple of float (8,)
+    p_ref : tuple of float (n_params,)
         Reference parameters [SI] that scale the decision variables.
     sizes : tuple of int
         Samples of each record.
@@ -330,7 +336,7 @@ def solver(loop: ClosedLoop, dt: float, p_ref: tuple[float, ...], sizes: tuple[i
     n_steps : int
         Steps over all records.
     shared : tuple of int
-        Indices in GAIN_NAMES of the parameters common to all steps.
+        Indices in the parameter names of the parameters common to all steps.
     ipopt : tuple
         Ipopt options as sorted (name, value) pairs.
     events : tuple of EventSpec
@@ -352,7 +358,8 @@ def solver(loop: ClosedLoop, dt: float, p_ref: tuple[float, ...], sizes: tuple[i
     if loop.n_states != NX:
         raise ValueError("the fit needs a loop with the body's four states (ClosedLoop(memory='input'))")
     phi, jphi = blocks(loop, dt, p_ref)
-    lay = Layout(sizes, n_steps, shared, len(events))
+    npar = len(p_ref)
+    lay = Layout(sizes, n_steps, shared, len(events), npar)
     ni = loop.n_inputs
     ni3 = 3 * ni
     nz = block_width(loop)
@@ -398,17 +405,17 @@ def solver(loop: ClosedLoop, dt: float, p_ref: tuple[float, ...], sizes: tuple[i
 
         xe, jac_blocks = jphi.map(m, "thread", THREADS)(xa, r, smat)  # NX x (nz m): [A_j | B_j | C_j]
         g_lin.append(ca.vec(xe - xb))
-        jj, ii, cc = np.meshgrid(np.arange(m), np.arange(NX), np.arange(NX + 8), indexing="ij")
+        jj, ii, cc = np.meshgrid(np.arange(m), np.arange(NX), np.arange(NX + npar), indexing="ij")
         index = ((jj * nz + cc) * NX + ii).ravel()  # position of (i, c) of block j in vec(blocks)
-        param_cols = lay.params[interval_step]  # (m, 8)
+        param_cols = lay.params[interval_step]  # (m, n_params)
         x0 = lay.nodes[b]
-        cols = np.where(cc < NX, x0 + jj * NX + cc, param_cols[jj, np.clip(cc - NX, 0, 7)])
+        cols = np.where(cc < NX, x0 + jj * NX + cc, param_cols[jj, np.clip(cc - NX, 0, npar - 1)])
         jac_rows += [row0 + (jj * NX + ii).ravel(), row0 + np.arange(NX * m)]
         jac_cols += [cols.ravel(), x0 + NX + np.arange(NX * m)]
         jac_values += [ca.vec(jac_blocks)[index.tolist()], -ca.MX.ones(NX * m)]
         for e, spec, slope in slopes:  # d g / d u = C_j (d share / d u at the stages)
             count = spec.end - spec.first
-            picks = [(j * nz + NX + 8 + k) * NX + i for j in range(spec.first, spec.end) for i in range(NX)
+            picks = [(j * nz + NX + npar + k) * NX + i for j in range(spec.first, spec.end) for i in range(NX)
                      for k in range(3)]
             c_values = ca.reshape(ca.vec(jac_blocks)[picks], 3, NX * count)  # column (j, i): C_j[i, :]
             spread = ca.DM(ca.Sparsity.triplet(count, NX * count, np.repeat(np.arange(count), NX).tolist(),
@@ -508,9 +515,9 @@ def rollout(loop: ClosedLoop, record: Record, inputs: np.ndarray, x0: np.ndarray
         Its stage inputs.
     x0 : numpy.ndarray (n_x,)
         Initial state.
-    s_per_step : numpy.ndarray (K, 8)
+    s_per_step : numpy.ndarray (K, n_params)
         Scaled parameters of each of the record's K steps.
-    p_ref : tuple of float (8,)
+    p_ref : tuple of float (n_params,)
         Reference parameters [SI].
 
     Returns
@@ -525,16 +532,16 @@ def rollout(loop: ClosedLoop, record: Record, inputs: np.ndarray, x0: np.ndarray
 
 
 def chain(jac_blocks: np.ndarray, interval_step: np.ndarray, n_steps: int, rows=slice(0, 2),
-          with_x0: bool = True, extra: np.ndarray | None = None) -> np.ndarray:
-    """Chain per-interval blocks [A_i | B_i ...] (m, n_x, >= n_x + 8) into the single-shooting
-    sensitivity of the states ``rows`` to (x0, the 8 parameters of each step, the ``extra``
+          with_x0: bool = True, extra: np.ndarray | None = None, n_params: int = 8) -> np.ndarray:
+    """Chain per-interval blocks [A_i | B_i ...] (m, n_x, >= n_x + n_params) into the single-shooting
+    sensitivity of the states ``rows`` to (x0, the n_params parameters of each step, the ``extra``
     columns): S_{i+1} = A_i S_i + [0 | B_i | extra_i], S_0 = [I | 0] (or [0] without x0).
 
     ``extra`` (m, n_x, n_e) holds further per-interval input columns (an event's d x_next / d u).
 
     Parameters
     ----------
-    jac_blocks : numpy.ndarray (m, n_x, >= n_x + 8)
+    jac_blocks : numpy.ndarray (m, n_x, >= n_x + n_params)
         The per-interval blocks [A_i | B_i ...].
     interval_step : numpy.ndarray of int (m,)
         The step of each interval (its parameters' columns).
@@ -546,16 +553,19 @@ def chain(jac_blocks: np.ndarray, interval_step: np.ndarray, n_steps: int, rows=
         Include the columns of the initial state, default True.
     extra : numpy.ndarray (m, n_x, n_e), optional
         Further per-interval input columns.
+    n_params : int
+        Parameters of a step (the columns of B_i), default 8.
 
     Returns
     -------
-    numpy.ndarray (m + 1, len(rows), [n_x +] 8 n_steps + n_e)
+    numpy.ndarray (m + 1, len(rows), [n_x +] n_params n_steps + n_e)
         The sensitivity at every sample.
     """
     m, nx = jac_blocks.shape[0], jac_blocks.shape[1]
     off = nx if with_x0 else 0
     n_e = 0 if extra is None else extra.shape[2]
-    width = off + 8 * n_steps + n_e
+    npar = n_params
+    width = off + npar * n_steps + n_e
     sens = np.zeros((nx, width))
     if with_x0:
         sens[:, :nx] = np.eye(nx)
@@ -564,7 +574,7 @@ def chain(jac_blocks: np.ndarray, interval_step: np.ndarray, n_steps: int, rows=
     for i in range(m):  # small NumPy products: about 20 ms per 1,000 samples and step
         k = interval_step[i]
         sens = jac_blocks[i, :, :nx] @ sens
-        sens[:, off + 8 * k : off + 8 * (k + 1)] += jac_blocks[i, :, nx : nx + 8]
+        sens[:, off + npar * k : off + npar * (k + 1)] += jac_blocks[i, :, nx : nx + npar]
         if n_e:
             sens[:, width - n_e :] += extra[i]
         out[i + 1] = sens[rows]
@@ -582,13 +592,13 @@ def interval_blocks(loop: ClosedLoop, dt: float, p_ref: tuple[float, ...], state
         The closed loop.
     dt : float
         Sampling interval [s].
-    p_ref : tuple of float (8,)
+    p_ref : tuple of float (n_params,)
         Reference parameters [SI].
     states : numpy.ndarray (n_x, m + 1)
         States at the samples.
     inputs : numpy.ndarray (m, 3 n_inputs)
         Stage inputs of each interval.
-    s_per_interval : numpy.ndarray (8, m)
+    s_per_interval : numpy.ndarray (n_params, m)
         Scaled parameters of each interval.
 
     Returns
@@ -604,7 +614,7 @@ def interval_blocks(loop: ClosedLoop, dt: float, p_ref: tuple[float, ...], state
 
 def sensitivity(loop: ClosedLoop, record: Record, inputs: np.ndarray, nodes: np.ndarray, s_per_step: np.ndarray,
                 p_ref: tuple[float, ...], events: tuple = (), u=()) -> np.ndarray:
-    """d(angles)/d(x0, s_k for every step k of the record, each event's u): (2N, 4 + 8 K + E),
+    """d(angles)/d(x0, s_k for every step k of the record, each event's u): (2N, 4 + P K + E),
     the single-shooting sensitivity along ``nodes`` (4, N).
 
     Parameters
@@ -617,9 +627,9 @@ def sensitivity(loop: ClosedLoop, record: Record, inputs: np.ndarray, nodes: np.
         Its stage inputs.
     nodes : numpy.ndarray (4, N)
         The states along which the blocks are evaluated (a solution's nodes).
-    s_per_step : numpy.ndarray (K, 8)
-        Scaled parameters of each of the record's K steps.
-    p_ref : tuple of float (8,)
+    s_per_step : numpy.ndarray (K, P)
+        Scaled parameters of each of the record's K steps (P: the loop's ``n_params``).
+    p_ref : tuple of float (P,)
         Reference parameters [SI].
     events : tuple of EventSpec
         The record's timed mode changes, default none.
@@ -628,13 +638,13 @@ def sensitivity(loop: ClosedLoop, record: Record, inputs: np.ndarray, nodes: np.
 
     Returns
     -------
-    numpy.ndarray (2 N, 4 + 8 K + E)
+    numpy.ndarray (2 N, 4 + P K + E)
         Rows sample by sample (ankle, then hip angle); columns the initial state, the scaled
         parameters of each step, then the events' u.
     """
     s = np.asarray(s_per_step)[record.interval_step].T
     jac_blocks = interval_blocks(loop, record.dt, p_ref, nodes, inputs, s)
-    extra = None
+    extra, npar = None, len(p_ref)
     if events:
         extra = np.zeros((record.n - 1, loop.n_states, len(events)))
         for e, (spec, value) in enumerate(zip(events, u, strict=True)):
@@ -643,6 +653,6 @@ def sensitivity(loop: ClosedLoop, record: Record, inputs: np.ndarray, nodes: np.
                 t = np.arange(spec.first, spec.end) * record.dt + k * record.dt / 2
                 _, dz = spec.share(t, t_e)
                 nxs = loop.n_states
-                extra[spec.first : spec.end, :, e] += jac_blocks[spec.first : spec.end, :, nxs + 8 + k] * dz[:, None]
-    out = chain(jac_blocks, record.interval_step, len(record.steps), extra=extra)
+                extra[spec.first : spec.end, :, e] += jac_blocks[spec.first : spec.end, :, nxs + npar + k] * dz[:, None]
+    out = chain(jac_blocks, record.interval_step, len(record.steps), extra=extra, n_params=npar)
     return out.reshape(2 * record.n, -1)

@@ -16,13 +16,17 @@ that writes a tidy CSV and figures into ``out``; ``dipfit study NAME [--quick] -
   likelihoods of the coupled pairs (kp/stiffness, kd/damping at the ankle), on a twin or a trial.
 - ``cohort``: fit a folder of trials in parallel (joblib or Dask), resumable, with the gains'
   mean and SD across subjects per step.
+- ``coupling``: the paper's linear fits of twins with nonlinear passive joints (how the fitted
+  stiffness and damping drift and couple with kp and kd), and the model selection between the
+  linear model per step and the nonlinear ones shared by all steps (joblib or Dask).
 
 Every grid point reuses one prepared [`Simulation`][dipfit.simulation.Simulation] per protocol where only
 the gains change, so a point costs the integration alone (about 0.15 s for 436 s of motion).
 """
 
 from dipfit.studies.bodies import study_bodies
-from dipfit.studies.cohort import fit_subject, make_synthetic_cohort, study_cohort
+from dipfit.studies.cohort import fit_subject, make_synthetic_cohort, map_tasks, study_cohort
+from dipfit.studies.coupling import study_coupling
 from dipfit.studies.hysteresis import study_hysteresis
 from dipfit.studies.identifiability import study_identifiability
 from dipfit.studies.saturation import study_saturation
@@ -36,6 +40,7 @@ STUDIES = {
     "sensitivity": study_sensitivity,
     "identifiability": study_identifiability,
     "cohort": study_cohort,
+    "coupling": study_coupling,
 }
 
 __all__ = [
@@ -43,8 +48,10 @@ __all__ = [
     "fit_subject",
     "local_sensitivities",
     "make_synthetic_cohort",
+    "map_tasks",
     "study_bodies",
     "study_cohort",
+    "study_coupling",
     "study_hysteresis",
     "study_identifiability",
     "study_saturation",

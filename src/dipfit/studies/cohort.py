@@ -453,40 +453,92 @@ def _run_all(paths, results, *, saturation, jobs, scheduler, progress) -> list[s
             todo.append(path)
     if not todo:
         return states
-    if scheduler is not None:
-        return states + _run_dask(todo, results, saturation, scheduler, jobs, progress, len(states), total)
-    if jobs == 1:
-        for path in todo:
-            states.append(fit_subject(path, results, saturation))
-            progress(len(states), total, f"{path.stem}: {states[-1]}")
-        return states
-    from joblib import Parallel, delayed
-    from joblib.externals.loky.process_executor import TerminatedWorkerError
+    done_before = len(states)
 
-    try:
-        for path, state in zip(todo, Parallel(n_jobs=jobs, return_as="generator")(
-                delayed(fit_subject)(p, results, saturation) for p in todo), strict=True):
-            states.append(state)
-            progress(len(states), total, f"{path.stem}: {state}")
-    except TerminatedWorkerError:
-        raise SchedulerError(f"--jobs {jobs}: a worker process died (killed, or out of memory?); the "
-                             f"{len(states)} finished fits are kept in {results}: rerun, with fewer --jobs, "
-                             "to resume") from None
-    return states
-
-
-def _run_dask(todo, results, saturation, scheduler, jobs, progress, done_before, total) -> list[str]:
-    from dask.distributed import Client, LocalCluster, wait
-
-    states: list[str] = []
-    name = "--scheduler local" if scheduler == "local" else f"--scheduler {scheduler}"
+    def finished(k: int, state: str) -> None:
+        states.append(state)
+        progress(len(states), total, f"{todo[k].stem}: {state}")
 
     def lost(what: str) -> SchedulerError:
         kept = done_before + sum(result_state(p, results, saturation)[0] for p in todo)
         if not kept:
-            return SchedulerError(f"{name}: {what}; no fit had finished")
-        return SchedulerError(f"{name}: {what}; the {kept} finished fits are kept in {results}: rerun the same "
-                              "command to resume")
+            return SchedulerError(f"{what}; no fit had finished")
+        rerun = "rerun, with fewer --jobs, to resume" if scheduler is None else "rerun the same command to resume"
+        return SchedulerError(f"{what}; the {kept} finished fits are kept in {results}: {rerun}")
+
+    # Absolute paths: a worker started elsewhere must write where this process reads.
+    tasks = [(str(p.resolve()), str(results.resolve()), saturation) for p in todo]
+    map_tasks(fit_subject, tasks, jobs=jobs, scheduler=scheduler, on_result=finished, lost=lost)
+    return states
+
+
+def map_tasks(function: Callable, tasks: list[tuple], *, jobs: int = 1, scheduler: str | None = None,
+              on_result: Callable[[int, object], None] | None = None,
+              lost: Callable[[str], SchedulerError] | None = None) -> list:
+    """``function(*task)`` for every task: in this process, on joblib workers or on a Dask cluster.
+
+    Parameters
+    ----------
+    function : callable
+        A module-level function (workers import it); its arguments and result must pickle.
+    tasks : list of tuple
+        The argument tuples.
+    jobs : int, optional
+        joblib worker processes (default 1: in this process), or the workers of
+        ``scheduler="local"``.
+    scheduler : str or None, optional
+        ``tcp://HOST:PORT`` of a Dask scheduler, or ``"local"`` (a cluster of ``jobs`` workers
+        on this machine); None (default) uses joblib.
+    on_result : callable, optional
+        ``on_result(k, result)`` as task k finishes (progress, a result file).
+    lost : callable, optional
+        ``lost(what) -> SchedulerError``: the error for a dead worker or a lost scheduler (what
+        was lost, in words); default a SchedulerError of ``what`` alone.
+
+    Returns
+    -------
+    list
+        The results, in the order of ``tasks``.
+
+    Raises
+    ------
+    SchedulerError
+        If a worker dies, or the Dask scheduler cannot be reached, loses its workers or its
+        connection (one line, from ``lost``).
+    """
+    lost = lost or SchedulerError
+    results: list = [None] * len(tasks)
+
+    def done(k: int, value) -> None:
+        results[k] = value
+        if on_result is not None:
+            on_result(k, value)
+
+    if scheduler is not None:
+        _map_dask(function, tasks, scheduler, jobs, done, lost)
+    elif jobs == 1:
+        for k, task in enumerate(tasks):
+            done(k, function(*task))
+    else:
+        from joblib import Parallel, delayed
+        from joblib.externals.loky.process_executor import TerminatedWorkerError
+
+        try:
+            for k, value in enumerate(Parallel(n_jobs=jobs, return_as="generator")(
+                    delayed(function)(*task) for task in tasks)):
+                done(k, value)
+        except TerminatedWorkerError:
+            raise lost(f"--jobs {jobs}: a worker process died (killed, or out of memory?)") from None
+    return results
+
+
+def _map_dask(function, tasks, scheduler, jobs, done, lost) -> None:
+    from dask.distributed import Client, LocalCluster, wait
+
+    name = "--scheduler local" if scheduler == "local" else f"--scheduler {scheduler}"
+
+    def error(what: str) -> SchedulerError:
+        return lost(f"{name}: {what}")
 
     with _quiet_dask():
         cluster = client = None
@@ -502,9 +554,7 @@ def _run_dask(todo, results, saturation, scheduler, jobs, progress, done_before,
                     raise SchedulerError(f"{name}: no Dask scheduler answered within {SCHEDULER_TIMEOUT_S:g} s "
                                          f"({type(exc).__name__}: a web server or another service listens "
                                          "there?); give the address `dask scheduler` prints") from None
-            # Absolute paths: a worker started elsewhere must write where this process reads.
-            futures = {client.submit(fit_subject, str(p.resolve()), str(results.resolve()), saturation,
-                                     pure=False): p for p in todo}
+            futures = {client.submit(function, *task, pure=False): k for k, task in enumerate(tasks)}
             pending, idle_since = set(futures), None
             while pending:
                 try:
@@ -514,41 +564,40 @@ def _run_dask(todo, results, saturation, scheduler, jobs, progress, done_before,
                     finished = set()
                 for future in finished:
                     if future.status == "finished":
-                        states.append(future.result())
+                        done(futures[future], future.result())
                     elif future.status == "error":
-                        future.result()  # the fit's own exception: re-raised as it is
+                        future.result()  # the task's own exception: re-raised as it is
                     else:
-                        raise lost(f"the connection to the scheduler was lost ({future.status})")
-                    progress(done_before + len(states), total, f"{futures[future].stem}: {states[-1]}")
+                        raise error(f"the connection to the scheduler was lost ({future.status})")
                 if finished or not pending:
                     continue
                 if client.status not in ("running", "connecting"):
-                    raise lost("the connection to the scheduler was lost")
+                    raise error("the connection to the scheduler was lost")
                 try:
                     workers = client.scheduler_info().get("workers", {})
                 except (OSError, TimeoutError) as exc:
-                    raise lost(f"the scheduler does not answer ({type(exc).__name__})") from None
+                    raise error(f"the scheduler does not answer ({type(exc).__name__})") from None
                 if workers:
                     idle_since = None
                 elif idle_since is None:
                     idle_since = time.monotonic()
                 elif time.monotonic() - idle_since > NO_WORKER_TIMEOUT_S:
-                    raise lost(f"the scheduler has had no worker for {NO_WORKER_TIMEOUT_S:g} s; start workers "
-                               f"(`dask worker {scheduler}`)")
+                    raise error(f"the scheduler has had no worker for {NO_WORKER_TIMEOUT_S:g} s; start workers "
+                                f"(`dask worker {scheduler}`)")
         except SchedulerError:
             raise
         except (OSError, TimeoutError) as exc:
-            raise lost(f"the connection to the scheduler failed ({type(exc).__name__}: {exc})") from None
+            raise error(f"the connection to the scheduler failed ({type(exc).__name__}: {exc})") from None
         except Exception as exc:
             from concurrent.futures import CancelledError
 
             from distributed.scheduler import KilledWorker
 
             if isinstance(exc, KilledWorker):
-                raise lost(f"the workers died on a fit ({exc})") from None
+                raise error(f"the workers died on a task ({exc})") from None
             if isinstance(exc, CancelledError):
-                raise lost(f"the connection to the scheduler was lost, its fits cancelled ({type(exc).__name__})"
-                           ) from None
+                raise error(f"the connection to the scheduler was lost, its tasks cancelled ({type(exc).__name__})"
+                            ) from None
             raise
         finally:
             if client is not None:
@@ -557,4 +606,3 @@ def _run_dask(todo, results, saturation, scheduler, jobs, progress, done_before,
             if cluster is not None:
                 with contextlib.suppress(Exception):
                     cluster.close(timeout=5)
-    return states
