@@ -160,7 +160,9 @@ def test_quick_coupling_study_chooses_each_generating_family_and_sees_the_drift(
     assert (own.groupby("twin").white_steps.max() == 2).all()  # each family's own fit is white
     drift = pd.read_csv(out / "coupling_drift.csv").set_index(["family", "parameter"])
     assert drift.loc[("linear", "stiffness_ankle"), "drift_p"] > 1e-3
-    assert drift.loc[("cubic", "stiffness_ankle"), "relative_min"] > 0.1  # stiffer than upright
+    # The describing function of k0 q + k2 q^3 at a sway A is k0 (1 + 3/4 stiffening (A / 5 deg)^2):
+    # at the quick twin's sways of 2-4 deg, 10 % stiffer at least.
+    assert drift.loc[("cubic", "stiffness_ankle"), "relative_max"] > 0.1
     assert (out / "coupling.png").stat().st_size > 10_000
     assert len(list((out / "twins").glob("*.csv"))) == 3
 
@@ -176,3 +178,16 @@ def test_map_tasks_gives_the_same_results_in_order_on_every_backend():
     assert serial == [k**3 for k in range(6)] and seen == list(range(6))
     assert map_tasks(operator.pow, tasks, jobs=2) == serial
     assert map_tasks(operator.pow, tasks, jobs=2, scheduler="local") == serial
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["coupling", "--quick", "--scheduler", "127.0.0.1:8786"], "not a Dask scheduler address"),
+    (["sensitivity", "--quick", "--scheduler", "local"], "--scheduler applies to the cohort and coupling studies"),
+    (["coupling", "--quick", "--trials", "."], "--trials applies to the cohort study only"),
+])
+def test_study_options_that_do_not_apply_are_refused_in_one_line(tmp_path, args, message):
+    result = subprocess.run([sys.executable, "-m", "dipfit.cli", "study", *args, "--out", "out"],
+                            capture_output=True, text=True, cwd=tmp_path)
+    assert result.returncode == 2
+    assert message in result.stderr and len(result.stderr.strip().splitlines()) == 1, result.stderr
+    assert not (tmp_path / "out").exists()

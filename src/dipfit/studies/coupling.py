@@ -7,11 +7,12 @@ explanation on twins whose passive joints are known:
 
 1. **Twins** of three families, ``linear`` (the paper's spring-damper), ``riener-edrich`` (the
    relaxed joints of Riener and Edrich 1999 plus a linear reflex spring) and ``cubic``
-   (stiffness ``k0 + k2 q^2``, damping ``b0 + b1 |dq|``): random bodies (55-95 kg, 1.55-1.95 m),
-   gains within 15 % of each body's defaults, the cubic's stiffening and damping growth drawn
-   in [0.5, 2] and [0.3, 1.5], the stepped protocol (``TWIN_FREQUENCIES``, ``TWIN_PERIODS``
-   periods each; the loop without the saturation, so that the passive joints alone differ), and
-   0.1 deg of white noise on the angles.
+   (stiffness ``k0 + k2 q^2``, damping ``b0 + b1 |dq|``): random bodies (55-95 kg, 1.55-1.95 m,
+   two twins a body, the same bodies in every family), gains within 15 % of each body's
+   defaults, the cubic's stiffening and damping growth drawn in [0.5, 2] and [0.3, 1.5], the
+   stepped protocol (``TWIN_FREQUENCIES``, ``TWIN_PERIODS`` periods each; the loop without the
+   saturation, so that the passive joints alone differ), and 0.1 deg of white noise on the
+   angles.
 2. **The paper's fit of every twin** (linear passive joints, every parameter per step): how far
    the fitted stiffness and damping drift with frequency from the twin's upright values (a
    chi-square test of one value for all steps, with the standard errors) and how strongly they
@@ -91,8 +92,12 @@ class Twin:
         return f"{self.family}-{self.index:02d}"
 
 
-def make_twins(n: int, *, seed: int = 0) -> list[Twin]:
-    """``n`` twins of each family, random bodies and gains whose loop stands upright.
+def make_twins(n: int, *, seed: int = 0, bodies: int | None = None) -> list[Twin]:
+    """``n`` twins of each family: random bodies, gains and noise, every loop standing upright.
+
+    The bodies are drawn once and shared by the families (twin k of each family has body
+    ``k % bodies``): each body's fit functions are compiled once for all its twins, and every
+    family is seen on the same people.
 
     Parameters
     ----------
@@ -100,6 +105,9 @@ def make_twins(n: int, *, seed: int = 0) -> list[Twin]:
         Twins per family.
     seed : int, optional
         Seed of the bodies, gains, passive parameters and noise (default 0).
+    bodies : int, optional
+        Distinct bodies (default ``ceil(n / 2)``: two twins a body, each with its own gains,
+        passive parameters and noise).
 
     Returns
     -------
@@ -107,12 +115,15 @@ def make_twins(n: int, *, seed: int = 0) -> list[Twin]:
         Family by family, ``n`` each.
     """
     rng = np.random.default_rng(seed)
+    people = []
+    for _ in range(bodies or max(1, (n + 1) // 2)):
+        mass, height = float(rng.uniform(55, 95)), float(rng.uniform(1.55, 1.95))
+        people.append(Body.from_anthropometrics(mass, height, foot_length=0.152 * height))
     twins = []
     for family in FAMILIES:
         made = 0
         while made < n:
-            mass, height = float(rng.uniform(55, 95)), float(rng.uniform(1.55, 1.95))
-            body = Body.from_anthropometrics(mass, height, foot_length=0.152 * height)
+            body = people[made % len(people)]
             gains = Gains.from_vector(Gains.default_for(body).to_vector() * rng.uniform(0.85, 1.15, 8))
             passive = {"linear": None, "riener-edrich": RienerEdrich(),
                        "cubic": CubicPassive(stiffening=float(rng.uniform(0.5, 2.0)),
@@ -252,16 +263,19 @@ def _criteria(result: dict) -> tuple[float, float]:
 
 def _drift(rows: pd.DataFrame, twin: Twin) -> list[dict]:
     """Per passive parameter of a linear per-step fit: the spread of the estimates about the
-    twin's upright value and a chi-square test of one value for all steps."""
+    twin's upright value and a chi-square test of one value for all steps. Every converged step
+    with a finite standard error counts (a ``not_identifiable`` one weighs little); a parameter
+    on a bound has no standard error and does not."""
     from scipy.stats import chi2
 
     truth = dict(zip(GAIN_NAMES, twin.gains.to_vector(), strict=True))
     out = []
     for name in PASSIVE:
-        ok = rows[rows[f"{name}_flag"] == "ok"]
+        se_all = rows[f"{name}_se"].to_numpy(float)
+        ok = rows[rows[f"{name}_flag"].isin(("ok", "not_identifiable")) & np.isfinite(se_all) & (se_all > 0)]
         estimate, se = ok[name].to_numpy(float), ok[f"{name}_se"].to_numpy(float)
         entry = {"family": twin.family, "twin": twin.name, "parameter": name, "upright": truth[name],
-                 "steps_ok": len(ok)}
+                 "steps_used": len(ok), "steps_ok": int((rows[f"{name}_flag"] == "ok").sum())}
         if len(ok) >= 2:
             weights = 1 / se**2
             mean = float(np.sum(weights * estimate) / np.sum(weights))
@@ -324,8 +338,6 @@ def study_coupling(out: str | Path, *, quick: bool = False, twins: int | None = 
     frequencies, periods = ((0.2, 0.6), 3) if quick else (TWIN_FREQUENCIES, TWIN_PERIODS)
     made = make_twins(n, seed=seed)
     paths = {twin.name: write_twin(twin, out / "twins", frequencies, periods) for twin in made}
-    progress(0, 0, f"coupling: {len(made)} twins written ({', '.join(f'{n} {f}' for f in FAMILIES)}), "
-                   f"{len(made) * len(CANDIDATES)} fits")
     tasks = [(str(paths[twin.name].resolve()), candidate, False) for twin in made for candidate in CANDIDATES]
     labels = [f"{twin.name}, {candidate}" for twin in made for candidate in CANDIDATES]
     with_reference = (not quick) if reference is None else reference
@@ -335,6 +347,8 @@ def study_coupling(out: str | Path, *, quick: bool = False, twins: int | None = 
         reference_path = str(datasets.path("reference_subject.csv").resolve())
         tasks += [(reference_path, candidate, True, REFERENCE_STEPS) for candidate in CANDIDATES]
         labels += [f"reference subject, {candidate}" for candidate in CANDIDATES]
+    progress(0, 0, f"coupling: {len(made)} twins written ({', '.join(f'{n} {f}' for f in FAMILIES)}), "
+                   f"{len(tasks)} fits" + (" (with the reference subject's)" if with_reference else ""))
     finished = []
 
     def report(k: int, result: dict) -> None:
