@@ -133,6 +133,9 @@ class FitOptions:
     starts: int = 4
     """Space-filling starts within the bounds, tried (with both neighbours' estimates and the
     body's defaults) where a step fails, ends on a bound or disagrees with its neighbours."""
+    further_starts: bool = True
+    """Retry the steps that need it (above); False keeps each step's one start (a comparison of
+    candidate models, where a wrong model's local minima do not change the choice)."""
     jobs: int = 1
     """Joblib workers for the further starts."""
     seed: int = 0
@@ -1030,7 +1033,8 @@ def fit(trial, *, steps=None, saturation: bool = True, strategy="takeover", mode
             state = "ok" if r.success else "FAILED: " + r.message
             progress(k + 1, len(step_list), f"step {r.frequency:.2f} Hz: {state} ({r.iterations} iterations, "
                                             f"{r.seconds:.1f} s)")
-    results = _with_more_starts(loop, step_list, results, schedule, bounds, options, p_ref, progress)
+    if options.further_starts:
+        results = _with_more_starts(loop, step_list, results, schedule, bounds, options, p_ref, progress)
     schedule = _timed_schedule(schedule, step_list, results)
 
     def per_step_table(why: str | None = None) -> GainTable:

@@ -62,12 +62,12 @@ CANDIDATES = {
     "riener-edrich": ("riener-edrich", "riener-edrich", PASSIVE),
     "cubic": ("cubic", "cubic", PASSIVE),
 }
-#: The twins' steps [Hz] and periods per step: 46 s of motion, from in-phase to anti-phase.
+#: The twins' steps [Hz] and periods per step: 34 s of motion, from in-phase to anti-phase.
 TWIN_FREQUENCIES = (0.2, 0.35, 0.5, 0.65)
-TWIN_PERIODS = 4
-#: The steps of the reference subject the candidates are fitted to [Hz]: its last four, 70 s of
+TWIN_PERIODS = 3
+#: The steps of the reference subject the candidates are fitted to [Hz]: its last two, 32 s of
 #: the anti-phase coordination (10 periods each) with the saturation and the take-over.
-REFERENCE_STEPS = (0.5, 0.55, 0.6, 0.65)
+REFERENCE_STEPS = (0.6, 0.65)
 #: Noise on the twins' angles [rad]: 0.1 deg, white.
 NOISE = float(np.radians(0.1))
 #: The pairs whose correlation the paper reports as coupled.
@@ -192,7 +192,8 @@ def fit_candidate(trial_path: str, candidate: str, saturation: bool = False, ste
     dict
         ``rows`` (a dict per step: frequency, the estimates, standard errors, flags, the
         coupled pairs' correlations, status, lowband excess) and the trial's ``rss`` [rad^2],
-        ``n_obs``, ``k`` (free unknowns), ``white_steps``, ``fitted_steps``, ``seconds``,
+        ``n_obs``, ``k`` (free unknowns), ``white_steps``, ``fitted_steps``, ``converged_steps``
+        (Ipopt converged), ``seconds``,
         ``mode``.
     """
     from dipfit.fitting import FitOptions, fit
@@ -202,11 +203,13 @@ def fit_candidate(trial_path: str, candidate: str, saturation: bool = False, ste
     # The whiteness test does not reject here: a candidate's structured residuals are part of
     # the comparison (white_steps), and the paper's linear fits of nonlinear twins keep their
     # estimates for the drift table (each step's lowband_excess says how well it fits).
-    # One Levenberg-Marquardt damping of 10 and no space-filling starts: a candidate that misfits
-    # converges three times faster so (measured on a cubic twin's linear fit: 25 against 75 s)
-    # and the well-specified ones reach the same optimum. The saturated loop keeps the ladder
-    # that stops the Gauss-Newton cycling at the CoP edge (docs/fit.md).
-    options = FitOptions(max_lowband_excess=np.inf, starts=0, **({} if saturation else {"damping": (10.0,)}))
+    # One Levenberg-Marquardt damping of 10 and no further starts: a candidate that misfits
+    # converges three times faster so (measured on a cubic twin's linear fit: 25 against 75 s),
+    # the well-specified ones reach the same optimum, and each candidate's convergence is
+    # reported (converged_steps). The saturated loop keeps the ladder that stops the
+    # Gauss-Newton cycling at the CoP edge (docs/fit.md).
+    options = FitOptions(max_lowband_excess=np.inf, further_starts=False,
+                         **({} if saturation else {"damping": (10.0,)}))
     table = fit(trial_path, steps=steps, saturation=saturation, passive=passive, shared=shared, mode="whole-trial",
                 options=options)
     rows, rss, n_obs = [], 0.0, 0
@@ -230,8 +233,12 @@ def fit_candidate(trial_path: str, candidate: str, saturation: bool = False, ste
     else:
         k = (len(names) + 4) * steps
     white = sum(row["white"] for row in rows)
+    from dipfit.fitting.api import SUCCESS_STATUSES
+
     return {"rows": rows, "rss": rss, "n_obs": n_obs, "k": k, "white_steps": white,
-            "fitted_steps": sum(r.success for r in table.results), "seconds": table.seconds, "mode": table.mode}
+            "fitted_steps": sum(r.success for r in table.results),
+            "converged_steps": sum(r.status in SUCCESS_STATUSES for r in table.results),
+            "seconds": table.seconds, "mode": table.mode}
 
 
 def choose(selection: pd.DataFrame, criterion: str = "bic") -> pd.Series:
@@ -319,8 +326,8 @@ def study_coupling(out: str | Path, *, quick: bool = False, twins: int | None = 
     -------
     pandas.DataFrame
         ``coupling_selection.csv``: a row per trial and candidate (family, twin, candidate,
-        candidate_family, rss, n_obs, k, aic, bic, white_steps, fitted_steps, seconds, mode,
-        chosen_bic, chosen_aic).
+        candidate_family, rss, n_obs, k, aic, bic, white_steps, fitted_steps, converged_steps,
+        seconds, mode, chosen_bic, chosen_aic).
 
     Raises
     ------
@@ -369,6 +376,7 @@ def study_coupling(out: str | Path, *, quick: bool = False, twins: int | None = 
                               "candidate_family": CANDIDATES[candidate][0], "rss": result["rss"],
                               "n_obs": result["n_obs"], "k": result["k"], "aic": aic, "bic": bic,
                               "white_steps": result["white_steps"], "fitted_steps": result["fitted_steps"],
+                              "converged_steps": result["converged_steps"],
                               "seconds": result["seconds"], "mode": result["mode"]})
             rows = pd.DataFrame(result["rows"])
             steps += [{"family": family, "twin": name, "candidate": candidate, **row} for row in result["rows"]]
