@@ -17,11 +17,21 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
 
-from dipfit.metrics import analytic_signal, butterworth, moving_phase, step_metrics, transition_frequency
+from dipfit.metrics import (
+    STEP_COLUMNS,
+    _moving_phase_columns,
+    _step_columns,
+    analytic_signal,
+    butterworth,
+    relative_phase,
+    step_metrics,
+    transition_frequency,
+)
 
 if TYPE_CHECKING:
+    import pandas as pd
+
     from dipfit.io.trial import Trial
     from dipfit.simulation import SimulationResult
 
@@ -50,10 +60,19 @@ def simulation_steps(result: SimulationResult) -> pd.DataFrame:
         A row per step. After a fall the step in which the body fell is left out: its numbers
         describe the fall, not a coordination mode.
     """
-    steps = step_metrics(result.time, result.q[:, 0], result.q[:, 1], result.step, result.phase,
-                         ankle_torque=result.tau[:, 0], hip_torque=result.tau[:, 1], cop=result.cop)
+    import pandas as pd
+
+    return pd.DataFrame(_simulation_step_columns(result), columns=list(STEP_COLUMNS))
+
+
+def _simulation_step_columns(result: SimulationResult, *, phi=None) -> dict[str, np.ndarray]:
+    """[`simulation_steps`][dipfit.analysis.simulation_steps] as a dict of ``STEP_COLUMNS`` arrays
+    (no pandas); ``phi`` the run's |relative phase| [deg] where the caller has it already."""
+    steps = _step_columns(result.time, result.q[:, 0], result.q[:, 1], result.step, result.phase,
+                          ankle_torque=result.tau[:, 0], hip_torque=result.tau[:, 1], cop=result.cop, phi=phi)
     if result.fell:
-        steps = steps[steps.frequency_hz != result.step[-1]].reset_index(drop=True)
+        kept = steps["frequency_hz"] != result.step[-1]
+        steps = {name: column[kept] for name, column in steps.items()}
     return steps
 
 
@@ -70,8 +89,9 @@ def chirp_transition(result: SimulationResult) -> float | None:
     float or None
         The target frequency at the crossing [Hz]; None if the coordination never crosses.
     """
-    window = moving_phase(result.time, result.q[:, 0], result.q[:, 1], result.frequency)
-    return transition_frequency(window.frequency_hz, window.phase_deg)
+    phi = np.abs(relative_phase(result.q[:, 0], result.q[:, 1]))
+    window = _moving_phase_columns(result.time, phi, result.frequency)
+    return transition_frequency(window["frequency_hz"], window["phase_deg"])
 
 
 @dataclass

@@ -126,7 +126,8 @@ def _parameter_names(text: str) -> list[str]:
 
 
 def _simulate_command(args: argparse.Namespace) -> int:
-    from dipfit.io import load_gains, load_subject, output_folder
+    from dipfit.io.files import load_gains, load_subject
+    from dipfit.io.outputs import output_folder
     from dipfit.jobs import run_simulation
 
     body = load_subject(args.subject) if args.subject else Body.paper_subject()

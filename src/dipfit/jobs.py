@@ -12,13 +12,12 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from dipfit import datasets
-from dipfit.analysis import analyze, chirp_transition, simulation_steps
+from dipfit.analysis import _simulation_step_columns, analyze, chirp_transition
 from dipfit.anthropometrics import Body
 from dipfit.controller import ClosedLoop, Gains
-from dipfit.io import write_table
+from dipfit.io.files import write_table
 from dipfit.metrics import hysteresis_width, transition_frequency
 from dipfit.model import DIP
-from dipfit.plots import fit_figure, gains_figure, hysteresis_figure, save, steps_figure, timeseries_figure
 from dipfit.progress import Progress, lines
 from dipfit.protocols import protocol_by_name
 from dipfit.simulation import simulate
@@ -95,8 +94,10 @@ def run_simulation(
     loop = loop or ClosedLoop(DIP(body), gains, saturation=saturation, strategy=strategy, bos=bos, passive=passive)
     gains = loop.gains
     options = dict(protocol_options or {})
+    from dipfit.plots import hysteresis_figure, save, steps_figure, timeseries_figure
+
     result = simulate(loop, protocol_by_name(protocol, **options))
-    write_table(result.to_dataframe(), out / "trajectory.csv")
+    write_table(result._columns(), out / "trajectory.csv")
     label = f"saturation {'on' if saturation else 'off'}, {strategy}" + (
         "" if loop.passive.linear else f", {loop.passive_name} passive joints")
     summary = {
@@ -118,9 +119,9 @@ def run_simulation(
         "body": body.to_dict(),
     }
     if protocol == "stepped":
-        steps = simulation_steps(result)
+        steps = _simulation_step_columns(result)
         write_table(steps, out / "steps.csv")
-        transition = transition_frequency(steps.frequency_hz, steps.relative_phase_deg)
+        transition = transition_frequency(steps["frequency_hz"], steps["relative_phase_deg"])
         save(steps_figure(steps, title=f"(a) relative phase, {label}", transition=transition),
              out / "steps.png")
         save(timeseries_figure(result, title=f"(a) relative phase over time, stepped protocol, {label}"),
@@ -254,6 +255,8 @@ def run_fit(trial: Trial, out: str | Path, *, saturation: bool = True, frequenci
 
 
 def _write_fit(table, out: Path):
+    from dipfit.plots import fit_figure, gains_figure, save
+
     frame = table.to_dataframe()
     write_table(frame, out / "gains.csv")
     write_table(table.correlations(), out / "correlations.csv")
@@ -301,6 +304,8 @@ def run_analyze(trial: Trial, out: str | Path) -> dict:
         ``transition_frequency_hz`` (None if none), ``steps`` (their number), ``body`` and,
         when the trial has ``cop_m``, ``cop_implied_vs_measured_rmse_m`` [m].
     """
+    from dipfit.plots import save, steps_figure
+
     out = Path(out)
     analysis = analyze(trial)
     steps, samples = analysis.steps, analysis.samples

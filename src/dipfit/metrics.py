@@ -12,12 +12,20 @@
 
 Angles in, radians; phases out, degrees. The Hilbert transform is taken over the whole record
 so that every step sees the same analytic signal, without edge effects at step boundaries.
+
+The tables come out as pandas DataFrames; pandas is imported when one is made, and the private
+``_step_columns`` and ``_moving_phase_columns`` give the same columns as NumPy arrays, for the
+command line, which writes and draws them without importing pandas.
 """
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import pandas as pd
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = [
     "STEP_COLUMNS",
@@ -198,12 +206,27 @@ def step_metrics(
         first appear; phases in degrees, peak-to-peak angles in degrees, torque amplitudes in
         N m, CoP range in m.
     """
-    time = np.asarray(time, dtype=float)
+    import pandas as pd
+
+    rows = _step_rows(time, ankle, hip, labels, phase, ankle_torque=ankle_torque, hip_torque=hip_torque, cop=cop)
+    return pd.DataFrame(rows, columns=list(STEP_COLUMNS))
+
+
+def _first_appearance(values: np.ndarray) -> np.ndarray:
+    """The distinct values in the order they first appear (``pandas.unique`` without pandas)."""
+    distinct, first = np.unique(values, return_index=True)
+    return distinct[np.argsort(first, kind="stable")]
+
+
+def _step_rows(time, ankle, hip, labels, phase, *, ankle_torque=None, hip_torque=None, cop=None,
+               phi=None) -> list[dict]:
+    """The rows of [`step_metrics`][dipfit.metrics.step_metrics] as dicts (``STEP_COLUMNS``);
+    ``phi`` the |relative phase| [deg] of the samples where the caller has it already."""
     ankle, hip = np.asarray(ankle, float), np.asarray(hip, float)
     labels, phase = np.asarray(labels, float), np.asarray(phase, float)
-    phi = np.abs(relative_phase(ankle, hip))
+    phi = np.abs(relative_phase(ankle, hip)) if phi is None else phi
     rows = []
-    for freq in pd.unique(labels[np.isfinite(labels)]):
+    for freq in _first_appearance(labels[np.isfinite(labels)]):
         in_step = labels == freq
         cycle, keep = whole_periods(phase[in_step] - phase[in_step][0])
         if keep.sum() < 2:
@@ -228,7 +251,14 @@ def step_metrics(
             part = np.asarray(cop, float)[sel]
             row["cop_min_m"], row["cop_max_m"] = float(part.min()), float(part.max())
         rows.append(row)
-    return pd.DataFrame(rows, columns=list(STEP_COLUMNS))
+    return rows
+
+
+def _step_columns(*args, **options) -> dict[str, np.ndarray]:
+    """[`step_metrics`][dipfit.metrics.step_metrics] as a dict of ``STEP_COLUMNS`` arrays, no pandas
+    (arguments as ``_step_rows``)."""
+    rows = _step_rows(*args, **options)
+    return {name: np.array([row[name] for row in rows], dtype=float) for name in STEP_COLUMNS}
 
 
 def transition_frequency(frequency, phase_deg, *, threshold: float = 90.0) -> float | None:
@@ -299,8 +329,17 @@ def moving_phase(time, ankle, hip, frequency, *, window_s: float = 20.0, step_s:
         A row per window: ``time_s`` (its centre [s]), ``frequency_hz`` [Hz] and ``phase_deg``
         [deg].
     """
+    import pandas as pd
+
+    return pd.DataFrame(_moving_phase_columns(time, np.abs(relative_phase(ankle, hip)), frequency,
+                                              window_s=window_s, step_s=step_s))
+
+
+def _moving_phase_columns(time, phi, frequency, *, window_s: float = 20.0, step_s: float = 1.0
+                          ) -> dict[str, np.ndarray]:
+    """The columns of [`moving_phase`][dipfit.metrics.moving_phase] as arrays, from the samples'
+    |relative phase| ``phi`` [deg]."""
     time = np.asarray(time, float)
-    phi = np.abs(relative_phase(ankle, hip))
     frequency = np.asarray(frequency, float)
     centres = np.arange(time[0] + window_s / 2, time[-1] - window_s / 2 + 1e-9, step_s)
     cumulative = np.concatenate([[0.0], np.cumsum(phi)])
@@ -308,11 +347,11 @@ def moving_phase(time, ankle, hip, frequency, *, window_s: float = 20.0, step_s:
     lo = np.searchsorted(time, centres - window_s / 2)
     hi = np.searchsorted(time, centres + window_s / 2)
     count = np.maximum(hi - lo, 1)
-    return pd.DataFrame({
+    return {
         "time_s": centres,
         "frequency_hz": (cumulative_f[hi] - cumulative_f[lo]) / count,
         "phase_deg": (cumulative[hi] - cumulative[lo]) / count,
-    })
+    }
 
 
 def hysteresis_width(up_transition: float | None, down_transition: float | None) -> float | None:

@@ -16,15 +16,18 @@ from __future__ import annotations
 import sys
 import textwrap
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import matplotlib
 
 matplotlib.use("Agg", force=False)
 import numpy as np
-import pandas as pd
 from matplotlib.figure import Figure
 
-from dipfit.metrics import moving_phase, relative_phase
+from dipfit.metrics import _moving_phase_columns, relative_phase
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = ["chirp_figure", "decimate", "fit_figure", "gains_figure", "hysteresis_figure", "save", "steps_figure",
            "timeseries_figure"]
@@ -35,6 +38,9 @@ ANKLE, HIP = "tab:blue", "tab:orange"
 #: are more than a 8-inch panel at 110 dpi has pixel columns (about 900), and drawing them
 #: takes a tenth of the time of the full record.
 MAX_POINTS = 4000
+#: The columns of the per-step table that [`steps_figure`][dipfit.plots.steps_figure] draws.
+STEP_PANEL_COLUMNS = ("frequency_hz", "relative_phase_deg", "relative_phase_sd_deg", "ankle_ptp_deg", "hip_ptp_deg",
+                      "ankle_torque_amp_nm", "hip_torque_amp_nm")
 
 
 def _figure(nrows: int = 1, ncols: int = 1, *, figsize, layout: str | None = "constrained", **options):
@@ -112,15 +118,15 @@ def decimate(x, y, max_points: int = MAX_POINTS) -> tuple[np.ndarray, np.ndarray
     return x[keep], y[keep]
 
 
-def steps_figure(steps: pd.DataFrame, *, title: str = "", transition: float | None = None) -> Figure:
+def steps_figure(steps: pd.DataFrame | dict, *, title: str = "", transition: float | None = None) -> Figure:
     """Fig. 2 / Fig. 6 analogue: relative phase, peak-to-peak angles, torque amplitudes per step.
 
     Parameters
     ----------
-    steps : pandas.DataFrame
+    steps : pandas.DataFrame or mapping of str to array
         The per-step table (``steps.csv`` columns): frequency_hz, relative_phase_deg,
         relative_phase_sd_deg, ankle_ptp_deg, hip_ptp_deg, ankle_torque_amp_nm, hip_torque_amp_nm
-        (the torque panel stays empty where these are all NaN).
+        (the torque panel stays empty where these are all NaN); a DataFrame or its columns.
     title : str, optional
         Title of the top panel; default "(a) ankle-hip relative phase".
     transition : float or None, optional
@@ -136,9 +142,10 @@ def steps_figure(steps: pd.DataFrame, *, title: str = "", transition: float | No
     # placements measure every label of the figure, and take half of its drawing time.
     fig, axes = _figure(3, 1, figsize=(6.4, 8.0), sharex=True, layout=None)
     fig.subplots_adjust(left=0.12, right=0.97, bottom=0.06, top=0.96, hspace=0.42)
-    f = steps.frequency_hz
+    steps = {name: np.asarray(steps[name], dtype=float) for name in STEP_PANEL_COLUMNS}
+    f = steps["frequency_hz"]
     ax = axes[0]
-    ax.errorbar(f, steps.relative_phase_deg, yerr=steps.relative_phase_sd_deg, fmt="o-", color="k",
+    ax.errorbar(f, steps["relative_phase_deg"], yerr=steps["relative_phase_sd_deg"], fmt="o-", color="k",
                 capsize=3)
     ax.axhline(90, color="0.6", lw=0.8, ls="--")
     if transition is not None:
@@ -149,15 +156,15 @@ def steps_figure(steps: pd.DataFrame, *, title: str = "", transition: float | No
     ax.set_ylabel("|relative phase| [deg]")
     ax.set_title(title or "(a) ankle-hip relative phase", loc="left", y=1.0)
     ax = axes[1]
-    ax.plot(f, steps.ankle_ptp_deg, "o-", color=ANKLE, label="ankle")
-    ax.plot(f, steps.hip_ptp_deg, "s-", color=HIP, label="hip")
+    ax.plot(f, steps["ankle_ptp_deg"], "o-", color=ANKLE, label="ankle")
+    ax.plot(f, steps["hip_ptp_deg"], "s-", color=HIP, label="hip")
     ax.set_ylabel("peak-to-peak angle [deg]")
     ax.legend()
     ax.set_title("(b) joint amplitudes", loc="left", y=1.0)
     ax = axes[2]
-    if steps.ankle_torque_amp_nm.notna().any():
-        ax.plot(f, steps.ankle_torque_amp_nm, "o-", color=ANKLE, label="ankle")
-        ax.plot(f, steps.hip_torque_amp_nm, "s-", color=HIP, label="hip")
+    if not np.isnan(steps["ankle_torque_amp_nm"]).all():
+        ax.plot(f, steps["ankle_torque_amp_nm"], "o-", color=ANKLE, label="ankle")
+        ax.plot(f, steps["hip_torque_amp_nm"], "s-", color=HIP, label="hip")
         ax.legend()
     ax.set_ylabel("torque amplitude [N m]")
     ax.set_title("(c) joint torque amplitudes (max - min)", loc="left", y=1.0)
@@ -194,9 +201,9 @@ def timeseries_figure(result, *, title: str = "") -> Figure:
     fig.subplots_adjust(left=0.10, right=0.97, bottom=0.06, top=0.87, hspace=0.45)
     time = result.time
     phi = np.abs(relative_phase(result.q[:, 0], result.q[:, 1]))
-    window = moving_phase(time, result.q[:, 0], result.q[:, 1], result.frequency)
+    window = _moving_phase_columns(time, phi, result.frequency)
     axes[0].plot(*decimate(time, phi), color="0.7", lw=0.5, label="instantaneous")
-    axes[0].plot(window.time_s, window.phase_deg, color="k", lw=1.5, label="20 s moving mean")
+    axes[0].plot(window["time_s"], window["phase_deg"], color="k", lw=1.5, label="20 s moving mean")
     axes[0].axhline(90, color="0.6", lw=0.8, ls="--")
     axes[0].set_ylim(-5, 185)
     axes[0].set_yticks([0, 45, 90, 135, 180])
@@ -284,8 +291,9 @@ def hysteresis_figure(up, down, *, transitions: tuple = (None, None)) -> Figure:
     fig, ax = _figure(figsize=(6.4, 4.0))
     for result, color, label, f_t in ((up, "tab:green", "up-chirp", transitions[0]),
                                       (down, "tab:purple", "down-chirp", transitions[1])):
-        window = moving_phase(result.time, result.q[:, 0], result.q[:, 1], result.frequency)
-        ax.plot(window.frequency_hz, window.phase_deg, color=color, label=label)
+        phi = np.abs(relative_phase(result.q[:, 0], result.q[:, 1]))
+        window = _moving_phase_columns(result.time, phi, result.frequency)
+        ax.plot(window["frequency_hz"], window["phase_deg"], color=color, label=label)
         if f_t is not None:
             ax.axvline(f_t, color=color, ls=":", lw=1)
     ax.axhline(90, color="0.6", lw=0.8, ls="--")

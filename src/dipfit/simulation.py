@@ -20,15 +20,18 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
+from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
-import pandas as pd
 
 from dipfit._compile import rollout
 from dipfit.controller import ClosedLoop, Gains
 from dipfit.errors import UsageError
 from dipfit.protocols import Protocol
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = ["FALL_ANGLE", "Simulation", "SimulationResult", "simulate"]
 
@@ -134,6 +137,8 @@ class SimulationResult:
         from dipfit.analysis import simulation_steps
 
         if self.protocol.is_chirp:
+            import pandas as pd
+
             from dipfit.metrics import STEP_COLUMNS
 
             return pd.DataFrame(columns=list(STEP_COLUMNS))
@@ -173,7 +178,14 @@ class SimulationResult:
             A row per sample: time_s, frequency_hz, target_m, head_m, ankle_rad, hip_rad,
             ankle_torque_nm, hip_torque_nm, cop_m.
         """
-        return pd.DataFrame({
+        import pandas as pd
+
+        return pd.DataFrame(self._columns())
+
+    def _columns(self) -> dict[str, np.ndarray]:
+        """The columns of [`to_dataframe`][dipfit.simulation.SimulationResult.to_dataframe] as
+        arrays (``trajectory.csv`` without pandas)."""
+        return {
             "time_s": self.time,
             "frequency_hz": self.frequency,
             "target_m": self.target,
@@ -183,7 +195,7 @@ class SimulationResult:
             "ankle_torque_nm": self.tau[:, 0],
             "hip_torque_nm": self.tau[:, 1],
             "cop_m": self.cop,
-        })
+        }
 
 
 def rk4(f: ca.Function, x, r0, r_half, r1, p, h: float):

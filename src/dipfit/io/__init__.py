@@ -6,22 +6,43 @@ trials, and the output folders the commands write.
 - [`dipfit.io.outputs`][dipfit.io.outputs]: output folders written all-or-nothing;
 - [`dipfit.io.c3d`][dipfit.io.c3d], [`dipfit.io.forceplate`][dipfit.io.forceplate],
   [`dipfit.io.static`][dipfit.io.static]: lab files.
+
+Names are imported when first used (as in ``dipfit`` itself): ``dipfit simulate`` writes its
+tables and folders without importing pandas, which only the trial format needs (0.3 s).
 """
 
-from dipfit.errors import DataError
-from dipfit.io.files import load_gains, load_subject, read_json, write_table
-from dipfit.io.outputs import output_folder
-from dipfit.io.trial import Trial, detect_steps, read_trial, write_trial
+from importlib import import_module
 
-__all__ = [
-    "DataError",
-    "Trial",
-    "detect_steps",
-    "load_gains",
-    "load_subject",
-    "output_folder",
-    "read_json",
-    "read_trial",
-    "write_table",
-    "write_trial",
-]
+#: Public name -> module that defines it.
+_NAMES = {
+    "DataError": "dipfit.errors",
+    "Trial": "dipfit.io.trial",
+    "detect_steps": "dipfit.io.trial",
+    "load_gains": "dipfit.io.files",
+    "load_subject": "dipfit.io.files",
+    "output_folder": "dipfit.io.outputs",
+    "read_json": "dipfit.io.files",
+    "read_trial": "dipfit.io.trial",
+    "write_table": "dipfit.io.files",
+    "write_trial": "dipfit.io.trial",
+}
+
+#: The sub-modules, reachable as attributes once imported (``dipfit.io.trial``).
+_MODULES = ("c3d", "files", "forceplate", "lab", "markers", "opensim", "outputs", "static", "trial")
+
+__all__ = sorted(_NAMES)
+
+
+def __getattr__(name: str):
+    module_name = _NAMES.get(name)
+    if module_name is None:
+        if name not in _MODULES:
+            raise AttributeError(f"module 'dipfit.io' has no attribute {name!r}")
+        return import_module(f"dipfit.io.{name}")  # the import binds it here
+    value = getattr(import_module(module_name), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_NAMES) | set(_MODULES))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -236,7 +237,7 @@ def load_gains(path: str | Path) -> Gains:
 
 
 def write_table(table, path: str | Path) -> None:
-    """Write a DataFrame as CSV: numbers with 9 significant digits, NaN as ``nan``, no index.
+    """Write a table as CSV: numbers with 9 significant digits, NaN as ``nan``, no index.
 
     The one CSV writer of dipfit's outputs. A table of numbers only goes through numpy.savetxt
     (three times faster than DataFrame.to_csv for the 43,600-row trajectories); a table with text
@@ -244,17 +245,30 @@ def write_table(table, path: str | Path) -> None:
 
     Parameters
     ----------
-    table : pandas.DataFrame
-        The table; its columns become the header.
+    table : pandas.DataFrame or mapping of str to array_like
+        The table; its columns become the header. A mapping of column names to 1-D arrays of
+        one length (what ``dipfit simulate`` writes, without importing pandas) is written as
+        the DataFrame of those columns would be.
     path : str or Path
         The file to write.
     """
+    if isinstance(table, Mapping):
+        columns = {name: np.asarray(values) for name, values in table.items()}
+        if all(column.dtype.kind in "iuf" for column in columns.values()):
+            numbers = np.column_stack(list(columns.values())) if columns else np.empty((0, 0))
+            _write_numbers(numbers.astype(float, copy=False), list(columns), path)
+            return
+        import pandas as pd
+
+        table = pd.DataFrame(columns)
     from pandas.api.types import is_bool_dtype, is_numeric_dtype
 
     if all(is_numeric_dtype(dtype) and not is_bool_dtype(dtype) for dtype in table.dtypes):
-        np.savetxt(path, table.to_numpy(dtype=float), fmt="%.9g", delimiter=",",
-                   header=",".join(map(str, table.columns)), comments="")
+        _write_numbers(table.to_numpy(dtype=float), list(table.columns), path)
     else:
         table.to_csv(path, index=False, float_format="%.9g", na_rep="nan")
 
 
+def _write_numbers(numbers: np.ndarray, names: list, path: str | Path) -> None:
+    """A 2-D float array as CSV under the header ``names``, each number as ``%.9g``."""
+    np.savetxt(path, numbers, fmt="%.9g", delimiter=",", header=",".join(map(str, names)), comments="")
