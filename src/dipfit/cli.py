@@ -152,7 +152,7 @@ def _simulate_command(args: argparse.Namespace) -> int:
     with output_folder(args.out, inputs=inputs, produces=produces) as staging:
         summary = run_simulation(body, staging, protocol=args.protocol, gains=gains,
                                  saturation=not args.no_saturation, strategy=args.strategy, bos=args.bos,
-                                 passive=args.passive, protocol_options=options)
+                                 passive=args.passive, protocol_options=options, parallel=True)
     _print_summary(summary, args.out)
     return 0
 

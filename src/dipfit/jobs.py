@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from dipfit import datasets
+from dipfit._drawing import Figures
 from dipfit.analysis import _simulation_step_columns, analyze, chirp_transition
 from dipfit.anthropometrics import Body
 from dipfit.controller import ClosedLoop, Gains
@@ -41,6 +42,7 @@ def run_simulation(
     passive: str = "linear",
     protocol_options: dict | None = None,
     loop: ClosedLoop | None = None,
+    parallel: bool = False,
 ) -> dict:
     """Simulate, write ``trajectory.csv``, ``steps.csv`` (stepped), ``summary.json`` and figures.
 
@@ -72,6 +74,10 @@ def run_simulation(
     loop : ClosedLoop, optional
         A loop to simulate as it is; ``gains``, ``saturation``, ``strategy`` and ``bos`` then
         do not build it (the summary still records ``saturation`` and ``strategy`` as given).
+    parallel : bool, default False
+        Draw the figures in forked worker processes while the tables are written, where that is
+        safe ([`dipfit._drawing`][dipfit._drawing]: Linux, no other thread, no pyplot); the
+        files are the same. ``dipfit simulate`` sets it.
 
     Returns
     -------
@@ -91,15 +97,40 @@ def run_simulation(
         If the loop cannot be built from the gains, strategy or base of support.
     """
     out = Path(out)
+    # The worker forks now and imports matplotlib while this process simulates.
+    with Figures(parallel=parallel) as figures:
+        summary, transition = _simulate_and_write(body, out, figures, protocol=protocol, gains=gains,
+                                                  saturation=saturation, strategy=strategy, bos=bos,
+                                                  passive=passive, options=dict(protocol_options or {}),
+                                                  loop=loop)
+    summary = {"transition_frequency_hz": transition, **summary}
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def _simulate_and_write(body: Body, out: Path, figures: Figures, *, protocol: str, gains: Gains | None,
+                        saturation: bool, strategy: str, bos: str, passive: str, options: dict,
+                        loop: ClosedLoop | None) -> tuple[dict, float | None]:
+    """The body of [`run_simulation`][dipfit.jobs.run_simulation]: (summary, transition). Each
+    figure is handed to ``figures`` as soon as its data exists, and the tables are written while
+    a worker draws it."""
     loop = loop or ClosedLoop(DIP(body), gains, saturation=saturation, strategy=strategy, bos=bos, passive=passive)
     gains = loop.gains
-    options = dict(protocol_options or {})
-    from dipfit.plots import hysteresis_figure, save, steps_figure, timeseries_figure
-
     result = simulate(loop, protocol_by_name(protocol, **options))
-    write_table(result._columns(), out / "trajectory.csv")
     label = f"saturation {'on' if saturation else 'off'}, {strategy}" + (
         "" if loop.passive.linear else f", {loop.passive_name} passive joints")
+    if protocol == "stepped":
+        figures.draw(out / "timeseries.png", "timeseries_figure", result,
+                     title=f"(a) relative phase over time, stepped protocol, {label}")
+        steps = _simulation_step_columns(result)
+        transition = transition_frequency(steps["frequency_hz"], steps["relative_phase_deg"])
+        figures.draw(out / "steps.png", "steps_figure", steps, title=f"(a) relative phase, {label}",
+                     transition=transition)
+        write_table(steps, out / "steps.csv")
+    else:
+        figures.draw(out / "chirp.png", "timeseries_figure", result, title=f"(a) relative phase, {protocol}, {label}")
+        transition = chirp_transition(result)
+    write_table(result._columns(), out / "trajectory.csv")
     summary = {
         "protocol": protocol,
         "saturation": saturation,
@@ -118,22 +149,14 @@ def run_simulation(
         "gains_normalised": gains.normalised(body),
         "body": body.to_dict(),
     }
-    if protocol == "stepped":
-        steps = _simulation_step_columns(result)
-        write_table(steps, out / "steps.csv")
-        transition = transition_frequency(steps["frequency_hz"], steps["relative_phase_deg"])
-        save(steps_figure(steps, title=f"(a) relative phase, {label}", transition=transition),
-             out / "steps.png")
-        save(timeseries_figure(result, title=f"(a) relative phase over time, stepped protocol, {label}"),
-             out / "timeseries.png")
-    else:
-        transition = chirp_transition(result)
+    if protocol != "stepped":
         direction = protocol.split("-")[1]
         reverse = simulate(loop, protocol_by_name(f"chirp-{'down' if direction == 'up' else 'up'}",
                                                   **options))
         other = chirp_transition(reverse)
         up, down = (result, reverse) if direction == "up" else (reverse, result)
         f_up, f_down = (transition, other) if direction == "up" else (other, transition)
+        figures.draw(out / "hysteresis.png", "hysteresis_figure", up, down, transitions=(f_up, f_down))
         summary.update({
             "transition_up_hz": f_up,
             "transition_down_hz": f_down,
@@ -141,11 +164,7 @@ def run_simulation(
             "chirp_duration_s": result.protocol.duration,
             "reverse_fell": reverse.fell,
         })
-        save(timeseries_figure(result, title=f"(a) relative phase, {protocol}, {label}"), out / "chirp.png")
-        save(hysteresis_figure(up, down, transitions=(f_up, f_down)), out / "hysteresis.png")
-    summary = {"transition_frequency_hz": transition, **summary}
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    return summary
+    return summary, transition
 
 
 def run_demo(out: str | Path, *, progress: Progress | None = None) -> dict[str, dict]:

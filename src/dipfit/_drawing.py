@@ -1,0 +1,357 @@
+"""Figures drawn by forked worker processes while the caller goes on (the command line's jobs).
+
+Importing matplotlib and drawing a figure take about as long as a stepped simulation and its
+tables (``dipfit simulate``: 0.5 s of imports and 0.3-0.4 s a figure, against 0.4 s of
+simulation and 0.15 s of CSV). A [`Figures`][dipfit._drawing.Figures] opened with
+``parallel=True`` forks a worker that imports ``dipfit.plots`` while the caller simulates; each
+figure handed to it is then drawn by a process of its own, forked from the worker (matplotlib
+already imported), while the caller writes its tables. On the two cores of a small machine the
+figures cost the command little more than the longest of them.
+
+Nothing is left half-done. The workers write only the files they are given (the command's
+staging folder); [`close`][dipfit._drawing.Figures.close] returns once every figure is written
+and raises the first failure (an ``OSError`` as itself, so that a full disk is the command's
+one-line error); leaving the ``with`` block on an exception (Ctrl-C included) kills the workers
+(their own process group, so no grandchild outlives them) and reaps them before the caller's
+clean-up removes the folder. A worker whose parent dies finds the end of its pipe and exits.
+
+The figures and their data go to the worker through a pipe as JSON and raw arrays (no pickle):
+a [`SimulationResult`][dipfit.simulation.SimulationResult], a mapping of column arrays, an
+array, numbers, strings, None and tuples. Warnings a worker raises are raised again in the caller.
+
+Forking is used only where it is safe and cheap: Linux, no other Python thread running, and no
+pyplot (a notebook's or a GUI's figures stay in their process). Anywhere else, and with
+``parallel=False``, each figure is drawn at once in the calling process; the files are the same.
+"""
+
+from __future__ import annotations
+
+import builtins
+import dataclasses
+import json
+import os
+import queue
+import signal
+import struct
+import sys
+import threading
+import traceback
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["Figures", "can_fork"]
+
+_LENGTH = struct.Struct("<Q")
+
+
+def can_fork() -> bool:
+    """Whether figures can be drawn in forked workers here (Linux, one Python thread, no pyplot)."""
+    return (sys.platform.startswith("linux") and hasattr(os, "fork") and threading.active_count() == 1
+            and "matplotlib.pyplot" not in sys.modules)
+
+
+# -- messages: JSON with the arrays as raw bytes after it ---------------------------------------
+def _encode(value, arrays: list[np.ndarray]):
+    from dipfit.simulation import SimulationResult
+
+    if isinstance(value, np.ndarray):
+        arrays.append(np.ascontiguousarray(value))
+        return {"$array": len(arrays) - 1}
+    if isinstance(value, SimulationResult):
+        fields = {f.name: getattr(value, f.name) for f in dataclasses.fields(value)}
+        fields["protocol"] = dataclasses.asdict(value.protocol)
+        fields["gains"] = value.gains.to_vector()
+        return {"$result": _encode(fields, arrays)}
+    if isinstance(value, dict):
+        return {"$dict": {str(k): _encode(v, arrays) for k, v in value.items()}}
+    if isinstance(value, tuple | list):
+        return {"$tuple": [_encode(v, arrays) for v in value]}
+    if isinstance(value, np.generic):
+        return value.item()
+    if value is None or isinstance(value, bool | int | float | str):
+        return value
+    raise TypeError(f"a figure's argument cannot be sent to a worker: {type(value).__name__}")
+
+
+def _decode(value, arrays: list[np.ndarray]):
+    if not isinstance(value, dict):
+        return value
+    if "$array" in value:
+        return arrays[value["$array"]]
+    if "$tuple" in value:
+        return tuple(_decode(v, arrays) for v in value["$tuple"])
+    if "$dict" in value:
+        return {k: _decode(v, arrays) for k, v in value["$dict"].items()}
+    from dipfit.controller import Gains
+    from dipfit.protocols import Protocol
+    from dipfit.simulation import SimulationResult
+
+    fields = _decode(value["$result"], arrays)
+    protocol = fields["protocol"]
+    fields["protocol"] = Protocol(**{k: tuple(v) if isinstance(v, tuple | list) else v for k, v in protocol.items()})
+    fields["gains"] = Gains.from_vector(fields["gains"])
+    return SimulationResult(**fields)
+
+
+def _message(header: dict, arrays: list[np.ndarray]) -> bytes:
+    header = {**header, "arrays": [[a.dtype.str, list(a.shape)] for a in arrays]}
+    text = json.dumps(header).encode()
+    return b"".join([_LENGTH.pack(len(text)), text, *(a.tobytes() for a in arrays)])
+
+
+def _read_exactly(fd: int, size: int) -> bytes | None:
+    """``size`` bytes from ``fd``; None at the end of the pipe before the first byte."""
+    parts, left = [], size
+    while left:
+        part = os.read(fd, min(left, 1 << 20))
+        if not part:
+            if left == size:
+                return None
+            raise EOFError("a worker's pipe ended inside a message")
+        parts.append(part)
+        left -= len(part)
+    return b"".join(parts)
+
+
+def _read_message(fd: int) -> tuple[dict, list[np.ndarray]] | None:
+    prefix = _read_exactly(fd, _LENGTH.size)
+    if prefix is None:
+        return None
+    header = json.loads(_read_exactly(fd, _LENGTH.unpack(prefix)[0]))
+    arrays = []
+    for dtype, shape in header.pop("arrays"):
+        dtype = np.dtype(dtype)
+        size = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+        data = _read_exactly(fd, size) if size else b""
+        arrays.append(np.frombuffer(data, dtype=dtype).reshape(shape))
+    return header, arrays
+
+
+# -- the processes ------------------------------------------------------------------------------
+def _draw(path: str | Path, figure: str, args: tuple, options: dict) -> None:
+    from dipfit import plots
+
+    plots.save(getattr(plots, figure)(*args, **options), path)
+
+
+def _failure(exc: BaseException) -> dict:
+    """A failure as the status a worker sends its parent."""
+    status = {"ok": False, "type": type(exc).__name__,
+              "traceback": "".join(traceback.format_exception(type(exc), exc, exc.__traceback__))}
+    if isinstance(exc, OSError):
+        status.update(errno=exc.errno, strerror=exc.strerror, filename=None if exc.filename is None
+                      else str(exc.filename))
+    return status
+
+
+def _write_status(fd: int, status: dict) -> None:
+    data = json.dumps(status).encode()
+    while data:
+        data = data[os.write(fd, data):]
+
+
+def _read_status(fd: int) -> dict | None:
+    parts = []
+    while part := os.read(fd, 1 << 16):
+        parts.append(part)
+    return json.loads(b"".join(parts)) if parts else None
+
+
+def _child(work, status_fd: int) -> None:
+    """Run ``work()`` in this forked process, send its status (with the warnings) and exit.
+
+    ``work`` returns None or a status of its own (the worker's: its drawing processes')."""
+    code = 1
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                status = work() or {"ok": True}
+            except BaseException as exc:  # a failure goes to the parent, which raises it
+                status = _failure(exc)
+        status["warnings"] = status.get("warnings", []) + [
+            [w.category.__name__, str(w.message), w.filename, w.lineno] for w in caught]
+        _write_status(status_fd, status)
+        code = 0 if status["ok"] else 1
+    finally:
+        os._exit(code)  # never the parent's clean-up: its with-blocks, atexit, buffered output
+
+
+def _fork(work) -> tuple[int, int]:
+    """(pid, status fd) of a forked process running ``work``."""
+    read_fd, write_fd = os.pipe()
+    with warnings.catch_warnings():
+        # Python 3.12+ warns on fork in a process with threads; the only other threads here are
+        # OpenBLAS's, which shuts them down around a fork (pthread_atfork) and restarts them.
+        warnings.simplefilter("ignore", DeprecationWarning)
+        pid = os.fork()
+    if pid == 0:
+        os.close(read_fd)
+        _child(work, write_fd)
+    os.close(write_fd)
+    return pid, read_fd
+
+
+def _worker(jobs_fd: int) -> dict:
+    """The worker: import the plots, then fork a drawing process for each figure sent; returns
+    the first failure of its drawing processes (or success), with all their warnings."""
+    os.setpgid(0, 0)  # its own process group, which the parent kills on a failure
+    import dipfit.plots  # noqa: F401  (while the parent simulates)
+
+    drawing = []
+    while (message := _read_message(jobs_fd)) is not None:
+        header, arrays = message
+        args = _decode(header["args"], arrays)
+        options = _decode(header["options"], arrays)
+        drawing.append(_fork(lambda h=header, a=args, o=options: _draw(h["path"], h["figure"], a, o)))
+    outcome, caught = {"ok": True}, []
+    for pid, fd in drawing:
+        status = _read_status(fd) or {"ok": False, "type": "RuntimeError", "traceback": "a drawing process died"}
+        os.close(fd)
+        os.waitpid(pid, 0)
+        caught += status.pop("warnings", [])
+        if not status["ok"] and outcome["ok"]:
+            outcome = status
+    return {**outcome, "warnings": caught}
+
+
+def _category(name: str) -> type[Warning]:
+    category = getattr(builtins, name, None)
+    return category if isinstance(category, type) and issubclass(category, Warning) else UserWarning
+
+
+def _raise(status: dict, figure_names: list[str]) -> None:
+    if status.get("errno") is not None:
+        raise OSError(status["errno"], status.get("strerror") or "", status.get("filename"))
+    raise RuntimeError(f"drawing {', '.join(figure_names)} failed in a worker process:\n"
+                       f"{status.get('traceback', '').rstrip()}")
+
+
+class Figures:
+    """Figures to draw, in forked workers (``parallel=True`` where [`can_fork`][dipfit._drawing.can_fork])
+    or at once in this process.
+
+    Use as ``with Figures(parallel=True) as figures: figures.draw(path, "steps_figure", steps)``;
+    the block's end waits for every figure ([`close`][dipfit._drawing.Figures.close]).
+
+    Parameters
+    ----------
+    parallel : bool
+        Fork a worker (where it is safe) that imports matplotlib at once and draws each figure in
+        a process of its own; False draws every figure in the calling process.
+    """
+
+    def __init__(self, *, parallel: bool) -> None:
+        self.parallel = parallel and can_fork()
+        self._names: list[str] = []
+        self._pid = None
+        if not self.parallel:
+            return
+        jobs_read, jobs_write = os.pipe()
+
+        def worker() -> dict:
+            os.close(jobs_write)
+            return _worker(jobs_read)
+
+        pid, self._status_fd = _fork(worker)
+        os.close(jobs_read)
+        try:
+            os.setpgid(pid, pid)  # the worker does the same: one group to kill, whoever runs first
+        except OSError:
+            pass  # it already exited or set it
+        self._pid, self._jobs_fd = pid, jobs_write
+        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self._writer = threading.Thread(target=self._send, name="dipfit-figures", daemon=True)
+        self._writer.start()
+
+    def _send(self) -> None:
+        """The writer thread: messages to the worker (which may still be importing matplotlib)."""
+        try:
+            while (data := self._queue.get()) is not None:
+                view = memoryview(data)
+                while view:
+                    view = view[os.write(self._jobs_fd, view):]
+        except OSError:
+            pass  # the worker is gone: close() reports it
+        finally:
+            os.close(self._jobs_fd)
+
+    def draw(self, path: str | Path, figure: str, /, *args, **options) -> None:
+        """Draw ``dipfit.plots.<figure>(*args, **options)`` and save it to ``path`` (PNG).
+
+        Parameters
+        ----------
+        path : str or Path
+            The file to write.
+        figure : str
+            The name of a figure function of [`dipfit.plots`][dipfit.plots].
+        *args, **options
+            Its arguments: SimulationResults, mappings of column arrays, arrays, numbers,
+            strings, None, tuples.
+        """
+        self._names.append(Path(path).name)
+        if not self.parallel:
+            _draw(path, figure, args, options)
+            return
+        arrays: list[np.ndarray] = []
+        header = {"path": str(path), "figure": figure, "args": _encode(args, arrays),
+                  "options": _encode(options, arrays)}
+        self._queue.put(_message(header, arrays))
+
+    def close(self) -> None:
+        """Wait until every figure is written; raise the first failure (an OSError as itself).
+
+        Raises
+        ------
+        OSError
+            If a figure could not be written (the worker's error, with its errno and file).
+        RuntimeError
+            If drawing a figure failed otherwise (the worker's traceback in the message).
+        """
+        if self._pid is None:
+            return
+        try:
+            self._queue.put(None)
+            self._writer.join()
+            status = _read_status(self._status_fd)
+        except BaseException:  # Ctrl-C while waiting: the workers go too
+            self.abort()
+            raise
+        self._reap()
+        if status is None:
+            status = {"ok": False, "type": "RuntimeError", "traceback": "the figure worker died"}
+        for category, message, filename, lineno in status.get("warnings", []):
+            warnings.warn_explicit(message, _category(category), filename, lineno)
+        if not status["ok"]:
+            _raise(status, self._names)
+
+    def abort(self) -> None:
+        """Kill the workers and reap them (nothing of theirs runs after this returns)."""
+        if self._pid is None:
+            return
+        for kill in (os.killpg, os.kill):  # the group; the worker alone if it has none yet
+            try:
+                kill(self._pid, signal.SIGKILL)
+                break
+            except OSError:
+                continue
+        self._queue.put(None)
+        self._writer.join()
+        self._reap()
+
+    def _reap(self) -> None:
+        os.close(self._status_fd)
+        os.waitpid(self._pid, 0)
+        self._pid = None
+
+    def __enter__(self) -> Figures:
+        return self
+
+    def __exit__(self, kind, value, tb) -> bool:
+        if kind is None:
+            self.close()
+        else:
+            self.abort()
+        return False
