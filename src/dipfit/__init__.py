@@ -21,12 +21,6 @@ stays quick.
 """
 
 from importlib import import_module
-from importlib.metadata import PackageNotFoundError, version
-
-try:
-    __version__ = version("dipfit")
-except PackageNotFoundError:  # running from a source tree that was not installed
-    __version__ = "0+unknown"
 
 #: Public name -> module that defines it (a module itself where the name is the module).
 _NAMES = {
@@ -52,7 +46,21 @@ _NAMES = {
 __all__ = ["__version__", *sorted(_NAMES)]
 
 
+def _version() -> str:
+    """The installed distribution's version (importlib.metadata costs 0.05 s to import: only
+    when asked)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("dipfit")
+    except PackageNotFoundError:  # running from a source tree that was not installed
+        return "0+unknown"
+
+
 def __getattr__(name: str):
+    if name == "__version__":
+        globals()[name] = value = _version()
+        return value
     module_name = _NAMES.get(name)
     if module_name is None:
         raise AttributeError(f"module 'dipfit' has no attribute {name!r}")
@@ -63,4 +71,4 @@ def __getattr__(name: str):
 
 
 def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_NAMES))
+    return sorted(set(globals()) | set(_NAMES) | {"__version__"})

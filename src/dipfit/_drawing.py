@@ -36,10 +36,13 @@ import struct
 import sys
 import threading
 import traceback
+import types
 import warnings
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import numpy as np
+if TYPE_CHECKING:
+    import numpy as np
 
 __all__ = ["Figures", "can_fork"]
 
@@ -54,6 +57,8 @@ def can_fork() -> bool:
 
 # -- messages: JSON with the arrays as raw bytes after it ---------------------------------------
 def _encode(value, arrays: list[np.ndarray]):
+    import numpy as np
+
     from dipfit.simulation import SimulationResult
 
     if isinstance(value, np.ndarray):
@@ -75,6 +80,14 @@ def _encode(value, arrays: list[np.ndarray]):
     raise TypeError(f"a figure's argument cannot be sent to a worker: {type(value).__name__}")
 
 
+class _Result(types.SimpleNamespace):
+    """A [`SimulationResult`][dipfit.simulation.SimulationResult]'s fields as a worker's figures read
+    them: its arrays, ``protocol`` (a Protocol), ``heel``, ``toe``, ``saturation``, ``extra``, and
+    ``gains`` as the vector of ``Gains.to_vector``. The class itself lives in ``dipfit.simulation``,
+    whose CasADi stack the worker does not import (0.1 s before it could draw); the figure
+    functions read fields only, and a test draws every figure both ways and compares the files."""
+
+
 def _decode(value, arrays: list[np.ndarray]):
     if not isinstance(value, dict):
         return value
@@ -84,15 +97,11 @@ def _decode(value, arrays: list[np.ndarray]):
         return tuple(_decode(v, arrays) for v in value["$tuple"])
     if "$dict" in value:
         return {k: _decode(v, arrays) for k, v in value["$dict"].items()}
-    from dipfit.controller import Gains
     from dipfit.protocols import Protocol
-    from dipfit.simulation import SimulationResult
 
     fields = _decode(value["$result"], arrays)
-    protocol = fields["protocol"]
-    fields["protocol"] = Protocol(**{k: tuple(v) if isinstance(v, tuple | list) else v for k, v in protocol.items()})
-    fields["gains"] = Gains.from_vector(fields["gains"])
-    return SimulationResult(**fields)
+    fields["protocol"] = Protocol(**fields["protocol"])
+    return _Result(**fields)
 
 
 def _message(header: dict, arrays: list[np.ndarray]) -> bytes:
@@ -116,6 +125,8 @@ def _read_exactly(fd: int, size: int) -> bytes | None:
 
 
 def _read_message(fd: int) -> tuple[dict, list[np.ndarray]] | None:
+    import numpy as np
+
     prefix = _read_exactly(fd, _LENGTH.size)
     if prefix is None:
         return None
@@ -198,7 +209,8 @@ def _worker(jobs_fd: int) -> dict:
     """The worker: import the plots, then fork a drawing process for each figure sent; returns
     the first failure of its drawing processes (or success), with all their warnings."""
     os.setpgid(0, 0)  # its own process group, which the parent kills on a failure
-    import dipfit.plots  # noqa: F401  (while the parent simulates)
+    import dipfit.plots  # while the parent simulates
+    import dipfit.protocols  # noqa: F401  (what a result's protocol is decoded into)
 
     drawing = []
     while (message := _read_message(jobs_fd)) is not None:
@@ -295,7 +307,7 @@ class Figures:
         if not self.parallel:
             _draw(path, figure, args, options)
             return
-        arrays: list[np.ndarray] = []
+        arrays: list = []
         header = {"path": str(path), "figure": figure, "args": _encode(args, arrays),
                   "options": _encode(options, arrays)}
         self._queue.put(_message(header, arrays))

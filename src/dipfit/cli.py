@@ -20,7 +20,6 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from dipfit import __version__
 from dipfit._names import BOS_NAMES, GAIN_NAMES, PASSIVE, PASSIVE_MODELS, STRATEGY_NAMES, STUDY_NAMES
 from dipfit.anthropometrics import PAPER_SUBJECT, Body
 from dipfit.errors import CommandError, DipfitError
@@ -42,6 +41,20 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message: str):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+class _Version(argparse.Action):
+    """``--version``: "dipfit X.Y.Z", looked up only when asked (importlib.metadata is slow to import)."""
+
+    def __init__(self, option_strings, dest, **options) -> None:
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS,
+                         help="show program's version number and exit")
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        import dipfit
+
+        print(f"dipfit {dipfit.__version__}")
+        parser.exit()
 
 
 class Terminated(KeyboardInterrupt):
@@ -126,6 +139,18 @@ def _parameter_names(text: str) -> list[str]:
 
 
 def _simulate_command(args: argparse.Namespace) -> int:
+    from dipfit._drawing import Figures
+
+    # The figure worker forks first, so that it imports matplotlib while this process imports
+    # NumPy and CasADi and simulates (it is killed if the run fails before it is handed over).
+    figures = Figures(parallel=True)
+    try:
+        return _simulate(args, figures)
+    finally:
+        figures.abort()
+
+
+def _simulate(args: argparse.Namespace, figures) -> int:
     from dipfit.io.files import load_gains, load_subject
     from dipfit.io.outputs import output_folder
     from dipfit.jobs import run_simulation
@@ -152,7 +177,7 @@ def _simulate_command(args: argparse.Namespace) -> int:
     with output_folder(args.out, inputs=inputs, produces=produces) as staging:
         summary = run_simulation(body, staging, protocol=args.protocol, gains=gains,
                                  saturation=not args.no_saturation, strategy=args.strategy, bos=args.bos,
-                                 passive=args.passive, protocol_options=options, parallel=True)
+                                 passive=args.passive, protocol_options=options, figures=figures)
     _print_summary(summary, args.out)
     return 0
 
@@ -304,7 +329,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="dipfit",
         description="Closed-loop double-inverted-pendulum model of human postural coordination.",
     )
-    parser.add_argument("--version", action="version", version=f"dipfit {__version__}")
+    parser.add_argument("--version", action=_Version)
     commands = parser.add_subparsers(dest="command", metavar="COMMAND")
 
     body = commands.add_parser(

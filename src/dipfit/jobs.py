@@ -42,7 +42,7 @@ def run_simulation(
     passive: str = "linear",
     protocol_options: dict | None = None,
     loop: ClosedLoop | None = None,
-    parallel: bool = False,
+    figures: Figures | None = None,
 ) -> dict:
     """Simulate, write ``trajectory.csv``, ``steps.csv`` (stepped), ``summary.json`` and figures.
 
@@ -74,10 +74,11 @@ def run_simulation(
     loop : ClosedLoop, optional
         A loop to simulate as it is; ``gains``, ``saturation``, ``strategy`` and ``bos`` then
         do not build it (the summary still records ``saturation`` and ``strategy`` as given).
-    parallel : bool, default False
-        Draw the figures in forked worker processes while the tables are written, where that is
-        safe ([`dipfit._drawing`][dipfit._drawing]: Linux, no other thread, no pyplot); the
-        files are the same. ``dipfit simulate`` sets it.
+    figures : dipfit._drawing.Figures, optional
+        Where the figures are drawn: ``dipfit simulate`` passes the forked workers it started
+        before its imports ([`dipfit._drawing`][dipfit._drawing]), which draw them while the
+        tables are written; closed (every figure written) before this returns. Default: drawn
+        in this process. The files are the same.
 
     Returns
     -------
@@ -97,8 +98,7 @@ def run_simulation(
         If the loop cannot be built from the gains, strategy or base of support.
     """
     out = Path(out)
-    # The worker forks now and imports matplotlib while this process simulates.
-    with Figures(parallel=parallel) as figures:
+    with figures or Figures(parallel=False) as figures:
         summary, transition = _simulate_and_write(body, out, figures, protocol=protocol, gains=gains,
                                                   saturation=saturation, strategy=strategy, bos=bos,
                                                   passive=passive, options=dict(protocol_options or {}),
