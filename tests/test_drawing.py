@@ -1,0 +1,106 @@
+"""The command line's figures drawn by forked workers (dipfit._drawing) are the files drawn in
+one process, and a failed, refused or interrupted run leaves neither files nor processes behind."""
+
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the workers fork on Linux only")
+
+SHORT = ["--frequencies", "0.2,0.5", "--periods", "3"]
+CHIRP = ["--protocol", "chirp-up", "--chirp-duration", "40"]
+
+
+def _python(code: str, **options) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, **options)
+
+
+def _serial(out: Path, protocol: str, options: dict) -> None:
+    """run_simulation in a fresh process, every figure drawn there (no workers)."""
+    code = ("from dipfit import Body; from dipfit.jobs import run_simulation; "
+            f"run_simulation(Body.paper_subject(), {str(out)!r}, protocol={protocol!r}, protocol_options={options!r})")
+    out.mkdir()
+    result = _python(code)
+    assert result.returncode == 0, result.stderr
+
+
+def _session_processes(sid: int) -> list[int]:
+    """The processes still alive in session ``sid``."""
+    alive = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[3]) == sid and fields[0] != "Z":
+                alive.append(int(entry.name))
+    return alive
+
+
+@pytest.mark.parametrize(("args", "protocol", "options"), [
+    (SHORT, "stepped", {"frequencies": [0.2, 0.5], "periods": 3.0}),
+    (CHIRP, "chirp-up", {"duration": 40.0}),
+])
+def test_the_workers_draw_the_files_one_process_draws(tmp_path, args, protocol, options):
+    parallel, serial = tmp_path / "parallel", tmp_path / "serial"
+    result = subprocess.run([sys.executable, "-m", "dipfit.cli", "simulate", *args, "--out", str(parallel)],
+                            capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert result.stderr == ""
+    _serial(serial, protocol, options)
+    names = sorted(p.name for p in serial.iterdir())
+    assert names == sorted(p.name for p in parallel.iterdir() if p.name != ".dipfit-manifest.json")
+    assert any(name.endswith(".png") for name in names)
+    for name in names:
+        assert (parallel / name).read_bytes() == (serial / name).read_bytes(), name
+
+
+def test_a_worker_failure_is_raised_in_the_caller_and_no_worker_outlives_it(tmp_path):
+    missing, unknown = tmp_path / "missing" / "a.png", tmp_path / "b.png"
+    code = f"""
+import os, numpy as np
+from dipfit._drawing import Figures
+steps = {{k: np.arange(3.0) for k in ("frequency_hz", "relative_phase_deg", "relative_phase_sd_deg",
+         "ankle_ptp_deg", "hip_ptp_deg", "ankle_torque_amp_nm", "hip_torque_amp_nm")}}
+for path, figure in (({str(missing)!r}, "steps_figure"), ({str(unknown)!r}, "nothing")):
+    try:
+        with Figures(parallel=True) as figures:
+            assert figures.parallel
+            figures.draw(path, figure, steps)
+    except OSError as exc:
+        print("OSError", exc.errno, exc.filename)
+    except RuntimeError as exc:
+        print("RuntimeError", "nothing" in str(exc))
+print("children", open(f"/proc/{{os.getpid()}}/task/{{os.getpid()}}/children").read().split())
+"""
+    result = _python(code)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.splitlines() == [f"OSError 2 {missing}", "RuntimeError True",
+                                          "children []"]
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("delay", [0.3, 0.9, 1.5])
+def test_an_interrupted_simulate_leaves_no_files_and_no_workers(tmp_path, delay):
+    out = tmp_path / "out"
+    process = subprocess.Popen([sys.executable, "-m", "dipfit.cli", "simulate", *SHORT, "--out", str(out)],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    time.sleep(delay)
+    process.send_signal(signal.SIGTERM)
+    _, stderr = process.communicate(timeout=60)
+    deadline = time.monotonic() + 5
+    while _session_processes(process.pid) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert _session_processes(process.pid) == []
+    if process.returncode == 0:  # finished before the signal: the whole output
+        assert (out / "steps.png").is_file()
+    else:
+        assert process.returncode == 143, stderr
+        assert stderr.strip() == f"dipfit simulate: terminated; nothing was written to {out}"
+        assert not out.exists()
+    assert not [p for p in tmp_path.rglob("*") if ".dipfit-staging" in p.name]
