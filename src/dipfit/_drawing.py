@@ -209,8 +209,16 @@ def _worker(jobs_fd: int) -> dict:
     """The worker: import the plots, then fork a drawing process for each figure sent; returns
     the first failure of its drawing processes (or success), with all their warnings."""
     os.setpgid(0, 0)  # its own process group, which the parent kills on a failure
-    import dipfit.plots  # while the parent simulates
+    # While the parent simulates: the figures' modules, the backend and PNG writer that saving a
+    # figure imports, the font every label uses; each drawing process inherits them.
+    from matplotlib.backends import backend_agg  # noqa: F401
+    from matplotlib.font_manager import FontProperties, findfont, get_font
+    from PIL import PngImagePlugin  # noqa: F401
+
+    import dipfit.plots
     import dipfit.protocols  # noqa: F401  (what a result's protocol is decoded into)
+
+    get_font(findfont(FontProperties()))
 
     drawing = []
     while (message := _read_message(jobs_fd)) is not None:

@@ -17,7 +17,7 @@ from dipfit.analysis import _simulation_step_columns, analyze, chirp_transition
 from dipfit.anthropometrics import Body
 from dipfit.controller import ClosedLoop, Gains
 from dipfit.io.files import write_table
-from dipfit.metrics import hysteresis_width, transition_frequency
+from dipfit.metrics import hysteresis_width, relative_phase, transition_frequency
 from dipfit.model import DIP
 from dipfit.progress import Progress, lines
 from dipfit.protocols import protocol_by_name
@@ -119,16 +119,18 @@ def _simulate_and_write(body: Body, out: Path, figures: Figures, *, protocol: st
     result = simulate(loop, protocol_by_name(protocol, **options))
     label = f"saturation {'on' if saturation else 'off'}, {strategy}" + (
         "" if loop.passive.linear else f", {loop.passive_name} passive joints")
+    phase = abs(relative_phase(result.q[:, 0], result.q[:, 1]))  # |relative phase| [deg], for both figures
     if protocol == "stepped":
         figures.draw(out / "timeseries.png", "timeseries_figure", result,
-                     title=f"(a) relative phase over time, stepped protocol, {label}")
-        steps = _simulation_step_columns(result)
+                     title=f"(a) relative phase over time, stepped protocol, {label}", phase=phase)
+        steps = _simulation_step_columns(result, phi=phase)
         transition = transition_frequency(steps["frequency_hz"], steps["relative_phase_deg"])
         figures.draw(out / "steps.png", "steps_figure", steps, title=f"(a) relative phase, {label}",
                      transition=transition)
         write_table(steps, out / "steps.csv")
     else:
-        figures.draw(out / "chirp.png", "timeseries_figure", result, title=f"(a) relative phase, {protocol}, {label}")
+        figures.draw(out / "chirp.png", "timeseries_figure", result, title=f"(a) relative phase, {protocol}, {label}",
+                     phase=phase)
         transition = chirp_transition(result)
     write_table(result._columns(), out / "trajectory.csv")
     summary = {

@@ -175,7 +175,7 @@ def steps_figure(steps: pd.DataFrame | dict, *, title: str = "", transition: flo
     return fig
 
 
-def timeseries_figure(result, *, title: str = "") -> Figure:
+def timeseries_figure(result, *, title: str = "", phase=None) -> Figure:
     """Fig. 10 / 12 analogue: relative phase, torques and CoP against time, BoS limits drawn.
 
     The top axis gives the target frequency: for a stepped protocol a tick at the middle of each
@@ -189,6 +189,9 @@ def timeseries_figure(result, *, title: str = "") -> Figure:
         A run of any protocol ([`simulate`][dipfit.simulation.simulate]).
     title : str, optional
         Title of the top panel; default "(a) ankle-hip relative phase".
+    phase : array (N,), optional
+        The run's |relative phase| [deg] ([`relative_phase`][dipfit.metrics.relative_phase] of its
+        angles) where the caller has it already; default computed here.
 
     Returns
     -------
@@ -200,7 +203,7 @@ def timeseries_figure(result, *, title: str = "") -> Figure:
     fig, axes = _figure(3, 1, figsize=(8.0, 8.0), sharex=True, layout=None)
     fig.subplots_adjust(left=0.10, right=0.97, bottom=0.06, top=0.87, hspace=0.45)
     time = result.time
-    phi = np.abs(relative_phase(result.q[:, 0], result.q[:, 1]))
+    phi = np.abs(relative_phase(result.q[:, 0], result.q[:, 1])) if phase is None else np.asarray(phase, float)
     window = _moving_phase_columns(time, phi, result.frequency)
     axes[0].plot(*decimate(time, phi), color="0.7", lw=0.5, label="instantaneous")
     axes[0].plot(window["time_s"], window["phase_deg"], color="k", lw=1.5, label="20 s moving mean")
