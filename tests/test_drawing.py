@@ -85,11 +85,16 @@ print("children", open(f"/proc/{{os.getpid()}}/task/{{os.getpid()}}/children").r
     assert list(tmp_path.iterdir()) == []
 
 
-@pytest.mark.parametrize("delay", [0.3, 0.9, 1.5])
+@pytest.mark.parametrize("delay", [0.0, 0.3, 0.8])
 def test_an_interrupted_simulate_leaves_no_files_and_no_workers(tmp_path, delay):
     out = tmp_path / "out"
     process = subprocess.Popen([sys.executable, "-m", "dipfit.cli", "simulate", *SHORT, "--out", str(out)],
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    # The delay counts from the staging folder's creation: the worker is running by then, and the
+    # command has its signal handlers (a signal during the interpreter's start kills it outright).
+    deadline = time.monotonic() + 60
+    while not list(out.glob(".dipfit-staging-*")) and process.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.01)
     time.sleep(delay)
     process.send_signal(signal.SIGTERM)
     _, stderr = process.communicate(timeout=60)
