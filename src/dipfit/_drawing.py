@@ -193,11 +193,16 @@ def _child(work, status_fd: int) -> None:
 def _fork(work) -> tuple[int, int]:
     """(pid, status fd) of a forked process running ``work``."""
     read_fd, write_fd = os.pipe()
-    with warnings.catch_warnings():
-        # Python 3.12+ warns on fork in a process with threads; the only other threads here are
-        # OpenBLAS's, which shuts them down around a fork (pthread_atfork) and restarts them.
-        warnings.simplefilter("ignore", DeprecationWarning)
-        pid = os.fork()
+    try:
+        with warnings.catch_warnings():
+            # Python 3.12+ warns on fork in a process with threads; the only other threads here
+            # are OpenBLAS's, which shuts them down before a fork (pthread_atfork) and restarts them.
+            warnings.simplefilter("ignore", DeprecationWarning)
+            pid = os.fork()
+    except OSError:
+        os.close(read_fd)
+        os.close(write_fd)
+        raise
     if pid == 0:
         os.close(read_fd)
         _child(work, write_fd)
@@ -223,13 +228,15 @@ def _worker(jobs_fd: int) -> dict:
 
     get_font(findfont(FontProperties()))
 
-    drawing = []
+    drawing, outcome, caught = [], {"ok": True}, []
     while (message := _read_message(jobs_fd)) is not None:
         header, arrays = message
         args = _decode(header["args"], arrays)
         options = _decode(header["options"], arrays)
-        drawing.append(_fork(lambda h=header, a=args, o=options: _draw(h["path"], h["figure"], a, o)))
-    outcome, caught = {"ok": True}, []
+        try:
+            drawing.append(_fork(lambda h=header, a=args, o=options: _draw(h["path"], h["figure"], a, o)))
+        except OSError:  # no process to fork: the worker draws it (a failure propagates as any other)
+            _draw(header["path"], header["figure"], args, options)
     for pid, fd in drawing:
         status = _read_status(fd) or {"ok": False, "type": "RuntimeError", "traceback": "a drawing process died"}
         os.close(fd)
@@ -272,13 +279,23 @@ class Figures:
         self._pid = None
         if not self.parallel:
             return
-        jobs_read, jobs_write = os.pipe()
+        try:
+            jobs_read, jobs_write = os.pipe()
+        except OSError:  # no descriptors left: draw here
+            self.parallel = False
+            return
 
         def worker() -> dict:
             os.close(jobs_write)
             return _worker(jobs_read)
 
-        pid, self._status_fd = _fork(worker)
+        try:
+            pid, self._status_fd = _fork(worker)
+        except OSError:  # no process or memory to fork with: draw here
+            os.close(jobs_read)
+            os.close(jobs_write)
+            self.parallel = False
+            return
         os.close(jobs_read)
         try:
             os.setpgid(pid, pid)  # the worker does the same: one group to kill, whoever runs first
