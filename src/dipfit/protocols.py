@@ -123,10 +123,13 @@ class Protocol:
         if self.is_chirp:
             f0, f1 = self.frequencies
             return 2 * np.pi * (f0 * t + 0.5 * (f1 - f0) * t**2 / self.duration)
+        return self._stepped_phase(t, self._segment(t if segment_time is None else segment_time))
+
+    def _stepped_phase(self, t: np.ndarray, index: np.ndarray) -> np.ndarray:
+        """The phase [rad] of a stepped protocol at times ``t`` in the steps ``index``."""
         starts = np.asarray(self.boundaries[:-1])
         freqs = np.asarray(self.frequencies)
         phase_at_start = 2 * np.pi * np.concatenate([[0.0], np.cumsum(freqs * np.diff(self.boundaries))])
-        index = self._segment(t if segment_time is None else segment_time)
         return phase_at_start[index] + 2 * np.pi * freqs[index] * (t - starts[index])
 
     def target(self, t, *, segment_time=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -155,14 +158,21 @@ class Protocol:
         if self.offset is None:
             raise ProtocolError("the target centre (offset) is not set: give offset= in metres, "
                                 "or let dipfit.simulation choose the subject's standing position")
-        phi = self.phase(t, segment_time=segment_time)
-        omega = 2 * np.pi * self.frequency(t, segment_time=segment_time)
+        if self.is_chirp:
+            phi = self.phase(t)
+            omega = 2 * np.pi * self.frequency(t)
+        else:  # the step of each time found once for the phase and the frequency
+            t = np.asarray(t, dtype=float)
+            index = self._segment(t if segment_time is None else segment_time)
+            phi = self._stepped_phase(t, index)
+            omega = 2 * np.pi * np.asarray(self.frequencies)[index]
         a = self.amplitude
-        acceleration = -a * omega**2 * np.sin(phi)
+        sine, cosine = np.sin(phi), np.cos(phi)
+        acceleration = -a * omega**2 * sine
         if self.is_chirp:  # d(omega)/dt term of the chirp
             f0, f1 = self.frequencies
-            acceleration = acceleration + a * np.cos(phi) * 2 * np.pi * (f1 - f0) / self.duration
-        return self.offset + a * np.sin(phi), a * omega * np.cos(phi), acceleration
+            acceleration = acceleration + a * cosine * 2 * np.pi * (f1 - f0) / self.duration
+        return self.offset + a * sine, a * omega * cosine, acceleration
 
     def aligned(self, dt: float) -> Protocol:
         """The same protocol with each frequency change moved to the nearest multiple of dt [s].
