@@ -214,9 +214,6 @@ def _worker(jobs_fd: int) -> dict:
     """The worker: import the plots, then fork a drawing process for each figure sent; returns
     the first failure of its drawing processes (or success), with all their warnings."""
     os.setpgid(0, 0)  # its own process group, which the parent kills on a failure
-    if "numpy" not in sys.modules:  # forked before NumPy: no BLAS threads, so its forks are clean
-        for name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-            os.environ[name] = "1"
     # While the parent simulates: the figures' modules, the backend and PNG writer that saving a
     # figure imports, the font every label uses; each drawing process inherits them.
     from matplotlib.backends import backend_agg  # noqa: F401

@@ -139,10 +139,12 @@ def _parameter_names(text: str) -> list[str]:
 
 
 def _simulate_command(args: argparse.Namespace) -> int:
+    import numpy  # noqa: F401  (imported once, for this process and the figure worker)
+
     from dipfit._drawing import Figures
 
-    # The figure worker forks first, so that it imports matplotlib while this process imports
-    # NumPy and CasADi and simulates (it is killed if the run fails before it is handed over).
+    # The figure worker forks now, so that it imports matplotlib while this process imports
+    # CasADi and simulates (it is killed if the run fails before it is handed over).
     figures = Figures(parallel=True)
     try:
         return _simulate(args, figures)
