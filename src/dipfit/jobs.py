@@ -12,13 +12,13 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from dipfit import datasets
-from dipfit.analysis import analyze, chirp_transition, simulation_steps
+from dipfit._drawing import Figures
+from dipfit.analysis import _simulation_step_columns, analyze, chirp_transition
 from dipfit.anthropometrics import Body
 from dipfit.controller import ClosedLoop, Gains
-from dipfit.io import write_table
-from dipfit.metrics import hysteresis_width, transition_frequency
+from dipfit.io.files import write_table
+from dipfit.metrics import hysteresis_width, relative_phase, transition_frequency
 from dipfit.model import DIP
-from dipfit.plots import fit_figure, gains_figure, hysteresis_figure, save, steps_figure, timeseries_figure
 from dipfit.progress import Progress, lines
 from dipfit.protocols import protocol_by_name
 from dipfit.simulation import simulate
@@ -42,6 +42,7 @@ def run_simulation(
     passive: str = "linear",
     protocol_options: dict | None = None,
     loop: ClosedLoop | None = None,
+    figures: Figures | None = None,
 ) -> dict:
     """Simulate, write ``trajectory.csv``, ``steps.csv`` (stepped), ``summary.json`` and figures.
 
@@ -73,6 +74,11 @@ def run_simulation(
     loop : ClosedLoop, optional
         A loop to simulate as it is; ``gains``, ``saturation``, ``strategy`` and ``bos`` then
         do not build it (the summary still records ``saturation`` and ``strategy`` as given).
+    figures : dipfit._drawing.Figures, optional
+        Where the figures are drawn: ``dipfit simulate`` passes the forked workers it started
+        before its imports ([`dipfit._drawing`][dipfit._drawing]), which draw them while the
+        tables are written; closed (every figure written) before this returns. Default: drawn
+        in this process. The files are the same.
 
     Returns
     -------
@@ -92,13 +98,41 @@ def run_simulation(
         If the loop cannot be built from the gains, strategy or base of support.
     """
     out = Path(out)
+    with figures or Figures(parallel=False) as figures:
+        summary, transition = _simulate_and_write(body, out, figures, protocol=protocol, gains=gains,
+                                                  saturation=saturation, strategy=strategy, bos=bos,
+                                                  passive=passive, options=dict(protocol_options or {}),
+                                                  loop=loop)
+    summary = {"transition_frequency_hz": transition, **summary}
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def _simulate_and_write(body: Body, out: Path, figures: Figures, *, protocol: str, gains: Gains | None,
+                        saturation: bool, strategy: str, bos: str, passive: str, options: dict,
+                        loop: ClosedLoop | None) -> tuple[dict, float | None]:
+    """The body of [`run_simulation`][dipfit.jobs.run_simulation]: (summary, transition). Each
+    figure is handed to ``figures`` as soon as its data exists, and the tables are written while
+    a worker draws it."""
     loop = loop or ClosedLoop(DIP(body), gains, saturation=saturation, strategy=strategy, bos=bos, passive=passive)
     gains = loop.gains
-    options = dict(protocol_options or {})
     result = simulate(loop, protocol_by_name(protocol, **options))
-    write_table(result.to_dataframe(), out / "trajectory.csv")
     label = f"saturation {'on' if saturation else 'off'}, {strategy}" + (
         "" if loop.passive.linear else f", {loop.passive_name} passive joints")
+    phase = abs(relative_phase(result.q[:, 0], result.q[:, 1]))  # |relative phase| [deg], for both figures
+    if protocol == "stepped":
+        figures.draw(out / "timeseries.png", "timeseries_figure", result,
+                     title=f"(a) relative phase over time, stepped protocol, {label}", phase=phase)
+        steps = _simulation_step_columns(result, phi=phase)
+        transition = transition_frequency(steps["frequency_hz"], steps["relative_phase_deg"])
+        figures.draw(out / "steps.png", "steps_figure", steps, title=f"(a) relative phase, {label}",
+                     transition=transition)
+        write_table(steps, out / "steps.csv")
+    else:
+        figures.draw(out / "chirp.png", "timeseries_figure", result, title=f"(a) relative phase, {protocol}, {label}",
+                     phase=phase)
+        transition = chirp_transition(result)
+    write_table(result._columns(), out / "trajectory.csv")
     summary = {
         "protocol": protocol,
         "saturation": saturation,
@@ -117,22 +151,14 @@ def run_simulation(
         "gains_normalised": gains.normalised(body),
         "body": body.to_dict(),
     }
-    if protocol == "stepped":
-        steps = simulation_steps(result)
-        write_table(steps, out / "steps.csv")
-        transition = transition_frequency(steps.frequency_hz, steps.relative_phase_deg)
-        save(steps_figure(steps, title=f"(a) relative phase, {label}", transition=transition),
-             out / "steps.png")
-        save(timeseries_figure(result, title=f"(a) relative phase over time, stepped protocol, {label}"),
-             out / "timeseries.png")
-    else:
-        transition = chirp_transition(result)
+    if protocol != "stepped":
         direction = protocol.split("-")[1]
         reverse = simulate(loop, protocol_by_name(f"chirp-{'down' if direction == 'up' else 'up'}",
                                                   **options))
         other = chirp_transition(reverse)
         up, down = (result, reverse) if direction == "up" else (reverse, result)
         f_up, f_down = (transition, other) if direction == "up" else (other, transition)
+        figures.draw(out / "hysteresis.png", "hysteresis_figure", up, down, transitions=(f_up, f_down))
         summary.update({
             "transition_up_hz": f_up,
             "transition_down_hz": f_down,
@@ -140,11 +166,7 @@ def run_simulation(
             "chirp_duration_s": result.protocol.duration,
             "reverse_fell": reverse.fell,
         })
-        save(timeseries_figure(result, title=f"(a) relative phase, {protocol}, {label}"), out / "chirp.png")
-        save(hysteresis_figure(up, down, transitions=(f_up, f_down)), out / "hysteresis.png")
-    summary = {"transition_frequency_hz": transition, **summary}
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    return summary
+    return summary, transition
 
 
 def run_demo(out: str | Path, *, progress: Progress | None = None) -> dict[str, dict]:
@@ -259,6 +281,8 @@ def run_fit(trial: Trial, out: str | Path, *, saturation: bool = True, frequenci
 
 
 def _write_fit(table, out: Path):
+    from dipfit.plots import fit_figure, gains_figure, save
+
     frame = table.to_dataframe()
     write_table(frame, out / "gains.csv")
     write_table(table.correlations(), out / "correlations.csv")
@@ -308,6 +332,8 @@ def run_analyze(trial: Trial, out: str | Path) -> dict:
         ``transition_frequency_hz`` (None if none), ``steps`` (their number), ``body`` and,
         when the trial has ``cop_m``, ``cop_implied_vs_measured_rmse_m`` [m].
     """
+    from dipfit.plots import save, steps_figure
+
     out = Path(out)
     analysis = analyze(trial)
     steps, samples = analysis.steps, analysis.samples
