@@ -1,15 +1,24 @@
-"""Standard errors that stay calibrated when the measured angles are low-passed (coloured noise).
+"""Standard errors that stay calibrated when the measured angles are low-passed (coloured noise),
+and when the model bends over the interval they claim (the profile check).
 
-Checked on a problem whose answer is known: a linear least-squares fit of slow sensitivities
+Checked on problems whose answer is known: a linear least-squares fit of slow sensitivities
 (the motion's time scale, like the gains' sensitivities) to data with noise low-passed as motion
-capture is. Over many seeds the z-scores (estimate - truth) / standard error must have unit RMS.
+capture is, where over many seeds the z-scores (estimate - truth) / standard error must have
+unit RMS; and an exponential relaxation, whose cost in its rate is not quadratic and whose exact
+profile is known.
 """
 
 import numpy as np
 import pytest
 from scipy.signal import butter, freqz
 
-from dipfit.fitting.statistics import covariance, effective_noise_variance
+from dipfit.fitting.statistics import (
+    MAX_PROFILE_WIDENING,
+    PROFILE_PROBES,
+    covariance,
+    effective_noise_variance,
+    profile_check,
+)
 from dipfit.metrics import butterworth
 
 RATE = 100.0
@@ -77,3 +86,130 @@ def test_white_noise_is_not_inflated():
     rng = np.random.default_rng(5)
     factors = [effective_noise_variance(rng.normal(size=3000), dt=DT)[1] for _ in range(50)]
     assert np.median(factors) < 1.15
+
+
+# -- the profile check: is the cost quadratic where the interval lies? -------------------------
+# A problem whose answer is known: a relaxation y = a exp(-k t) (a joint released from a lean,
+# say), 20 samples over 1 s. Its response bends with k, the more the faster the decay: the cost
+# is steeper on the side of slow decays and flatter on the side of fast ones, where the samples
+# see less and less of the motion.
+DECAY_TIME = np.linspace(0.05, 1.0, 20)
+
+
+def decay(a, k):
+    """Model values (n, M) for amplitudes a and rates k (M each)."""
+    return np.atleast_1d(a)[None, :] * np.exp(-np.outer(DECAY_TIME, np.atleast_1d(k)))
+
+
+def fit_rate(y, rate, *, amplitude=None):
+    """Least squares of the rate (and the amplitude unless given) by Gauss-Newton; the
+    estimate, the residual, the Jacobian and the standard errors."""
+    p = np.array([1.0 if amplitude is None else amplitude, rate])
+    free = [0, 1] if amplitude is None else [1]
+    for _ in range(50):
+        e = np.exp(-p[1] * DECAY_TIME)
+        jac = np.column_stack([e, -p[0] * DECAY_TIME * e])[:, free]
+        step = np.linalg.lstsq(jac, p[0] * e - y, rcond=None)[0]
+        p[free] -= step
+        if np.all(np.abs(step) < 1e-12 * np.abs(p[free])):
+            break
+    e = np.exp(-p[1] * DECAY_TIME)
+    jac = np.column_stack([e, -p[0] * DECAY_TIME * e])[:, free]
+    residual = p[0] * e - y
+    cov, _, _ = covariance(jac, residual, np.ones(len(free), bool))
+    return p, residual, jac, np.sqrt(np.diag(cov))
+
+
+def test_a_linear_model_passes_the_profile_check_unchanged():
+    rng = np.random.default_rng(3)
+    jac = slow_jacobian(2000)
+    residual = rng.normal(0, np.radians(0.1), jac.shape[0])
+    residual -= jac @ np.linalg.lstsq(jac, residual, rcond=None)[0]  # a least-squares optimum
+    se = np.sqrt(np.diag(covariance(jac, residual, np.ones(4, bool))[0]))
+    widening, nonlinear, ratio = profile_check(lambda d: residual[:, None] + jac @ d, jac, residual, se,
+                                               np.ones(4, bool))
+    # A linear model's cost is exactly its quadratic: every ratio 1, nothing widened or flagged.
+    np.testing.assert_allclose(ratio, 1.0, atol=1e-8)
+    np.testing.assert_allclose(widening, 1.0)
+    assert not nonlinear.any()
+
+
+def test_a_side_where_the_model_cannot_be_run_counts_as_steep():
+    jac = slow_jacobian(500)
+    residual = np.zeros(jac.shape[0])
+
+    def residual_of(delta):  # the model "falls" for any decrease of the first unknown
+        out = residual[:, None] + jac @ delta
+        out[:, delta[0] < 0] = np.nan
+        return out
+
+    widening, nonlinear, ratio = profile_check(residual_of, jac, residual, np.full(4, 0.1), np.eye(4, dtype=bool)[0])
+    assert np.all(np.isinf(ratio[0, 0::2])) and np.allclose(ratio[0, 1::2], 1.0)
+    assert widening[0] == 1.0 and not nonlinear[0]
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_widened_interval_follows_the_exact_profile_of_a_decay_rate(seed):
+    # Independent derivation: for a fixed rate k the best amplitude is linear least squares,
+    # a(k) = e.y / e.e with e = exp(-k t), so the exact profile of the cost in k is known and
+    # its interval at level c (where the rise reaches c^2 times the quadratic's per standard
+    # error) is found by root finding. The check's half-width lies between the quadratic's and
+    # the exact one, and closes most of the gap.
+    from scipy.optimize import brentq
+
+    y = decay(1.0, 6.0)[:, 0] + np.random.default_rng(seed).normal(0, 0.1, DECAY_TIME.size)
+    (a, k), residual, jac, se = fit_rate(y, 6.0)
+
+    def residual_of(delta):
+        return decay(a + delta[0], k + delta[1]) - y[:, None]
+
+    widening, nonlinear, _ = profile_check(residual_of, jac, residual, se, np.array([False, True]))
+    per_se2 = se[1] ** 2 / np.linalg.inv(jac.T @ jac)[1, 1]  # the quadratic's rise per SE^2
+
+    def profile(rate):
+        e = np.exp(-rate * DECAY_TIME)
+        return np.sum((e @ y / (e @ e) * e - y) ** 2) - residual @ residual
+
+    exact = max(brentq(lambda t, c=c, side=side: profile(k + side * t * se[1]) - c**2 * per_se2, 1e-9, 50.0) / c
+                for c in PROFILE_PROBES for side in (-1, 1))
+    assert exact > 1.2  # the quadratic misses the interval by more than a fifth here
+    if nonlinear[1]:
+        assert exact > MAX_PROFILE_WIDENING * 0.9  # flagged: the interval is about twice or more
+    else:
+        assert 1 + 0.7 * (exact - 1) <= widening[1] <= 1.02 * exact
+
+
+def test_the_widened_standard_errors_remove_the_heavy_tail_of_a_bent_model():
+    # Over noise seeds, z = (k - truth) / se has a heavier tail than a normal's with the
+    # quadratic's standard error (the fast-decay side), and none beyond it once widened.
+    from scipy.stats import norm
+
+    z, widened, flagged = [], [], 0
+    for seed in range(600):
+        y = decay(1.0, 8.0)[:, 0] + np.random.default_rng(1000 + seed).normal(0, 0.1, DECAY_TIME.size)
+        (_, k), residual, jac, se = fit_rate(y, 8.0, amplitude=1.0)
+        widening, nonlinear, _ = profile_check(lambda d, k=k, y=y: decay(1.0, k + d[0]) - y[:, None], jac, residual,
+                                               se, np.ones(1, bool))
+        z.append((k - 8.0) / se[0])
+        if nonlinear[0]:
+            flagged += 1
+        else:
+            widened.append(z[-1] / widening[0])
+    z, widened = np.abs(z), np.abs(widened)
+    normal = 2 * norm.sf(2.5)  # 1.2 %
+    # 600 draws: a normal's count beyond 2.5 is 7.5 +- 2.7; the quadratic's lies 2.5 of those
+    # above it, the widened one at or below it.
+    assert np.sum(z > 2.5) > 600 * normal + 2.5 * np.sqrt(600 * normal)
+    assert np.sum(widened > 2.5) <= 600 * normal
+    assert flagged < 0.1 * 600  # the check flags the few fits far out on the flat side only
+
+
+def test_a_decay_too_fast_for_the_samples_is_not_identifiable():
+    # A rate whose decay is over within the first samples: the faster, the less the data change,
+    # so the cost flattens to a plateau on that side and no interval closes there.
+    y = decay(1.0, 80.0)[:, 0] + np.random.default_rng(1).normal(0, 0.05, DECAY_TIME.size)
+    (_, k), residual, jac, se = fit_rate(y, 80.0, amplitude=1.0)
+    widening, nonlinear, ratio = profile_check(lambda d: decay(1.0, k + d[0]) - y[:, None], jac, residual, se,
+                                               np.ones(1, bool))
+    assert nonlinear[0] and widening[0] > MAX_PROFILE_WIDENING
+    assert np.all(ratio[0, 1::2] < 1) and np.all(ratio[0, 0::2] > 1)  # flat for faster decays, steep for slower

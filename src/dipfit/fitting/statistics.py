@@ -7,6 +7,12 @@
   data, and any parameter that loads on it is flagged ``not_identifiable`` (its standard error is
   infinite, its correlations NaN). Parameters on a bound are not free: they are flagged
   ``at_bound`` and left out.
+- [`profile_check`][dipfit.fitting.statistics.profile_check]: whether the cost is quadratic over
+  the interval a standard error claims. The cost is evaluated along each parameter's profile
+  line at ``PROFILE_PROBES`` standard errors on either side; where it rises less than the
+  quadratic predicts, the standard error is widened to the profile interval's half-width, and
+  where that is more than ``MAX_PROFILE_WIDENING`` times the quadratic's, the parameter is
+  ``not_identifiable``.
 - [`lowband_excess`][dipfit.fitting.statistics.lowband_excess]: the residuals' whiteness against
   the noise estimate, in the frequency domain: a fit whose residual holds more than
   ``MAX_LOWBAND_EXCESS`` times the noise's power at the target's time scale misses part of the
@@ -24,7 +30,9 @@ import numpy as np
 
 __all__ = [
     "FLAGS",
+    "MAX_PROFILE_WIDENING",
     "MAX_RELATIVE_SE",
+    "PROFILE_PROBES",
     "RANK_TOLERANCE",
     "WHITENESS_ALPHA",
     "covariance",
@@ -32,6 +40,7 @@ __all__ = [
     "information_criteria",
     "ljung_box",
     "lowband_excess",
+    "profile_check",
 ]
 
 #: The parameter flags of gains.csv (``<name>_flag``); a failed step is "failed".
@@ -53,6 +62,21 @@ MAX_LOWBAND_EXCESS = 3.0
 NOISE_BAND_HZ = (2.0, 4.0)
 #: Welch segment of the residual spectra [s] (Hann windows; 0.25 Hz resolution).
 WELCH_SEGMENT_S = 4.0
+#: Where the cost is probed along a parameter's profile line [standard errors either side]: the
+#: ends of the 95 % interval (2) and of the widest claim a standard error is held to (4: the
+#: calibration asks that no ``ok`` parameter lies further from the truth).
+PROFILE_PROBES = (2.0, 4.0)
+#: Widening of a standard error (profile_check) beyond which a parameter is "not_identifiable":
+#: its profile interval is more than twice as wide as the quadratic's on one side, where the
+#: cost no longer bends as a standard error assumes (and may not close at all).
+MAX_PROFILE_WIDENING = 2.0
+#: A ratio this close below 1 is the quadratic to round-off (the rise is a difference of sums of
+#: squares: relative errors of 1e-12 on a whole trial's 87,000 residuals).
+FLAT_TOLERANCE = 1e-6
+#: Gauss-Newton corrections of the other unknowns at each probe, with the estimate's Jacobian:
+#: one brings the cost to within 3 % of the profile's (two change it by less than 0.5 %,
+#: measured on a saturated twin's 0.30 Hz step).
+PROFILE_CORRECTIONS = 1
 
 
 def covariance(jacobian: np.ndarray, residual: np.ndarray, free: np.ndarray, *,
@@ -114,6 +138,142 @@ def covariance(jacobian: np.ndarray, residual: np.ndarray, free: np.ndarray, *,
     cov[np.ix_(index, index)] = cov_free
     undetermined[index[bad]] = True
     return cov, sigma2, undetermined
+
+
+def profile_check(residual_of, jacobian: np.ndarray, residual: np.ndarray, se: np.ndarray, probed: np.ndarray, *,
+                  probes: tuple[float, ...] = PROFILE_PROBES,
+                  corrections: int = PROFILE_CORRECTIONS) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(widening, nonlinear, ratio): is the cost quadratic where a parameter's interval lies?
+
+    A standard error from the Jacobian (``covariance``) describes the cost as a quadratic bowl
+    around the estimate. Where the model bends, the cost is steeper on one side and flatter on
+    the other, and the estimate scatters further towards the flat side than its standard error
+    says (a saturated twin's 0.30 Hz step: 4 standard errors above kd_ankle's estimate the cost
+    rose by 48 % of the quadratic's, and the truth lay 5.1 standard errors away on that side).
+
+    For each ``probed`` unknown ``j`` this follows its profile line: ``j`` moved by ``t se_j``,
+    the other unknowns to the values that keep the cost lowest (to first order,
+    ``d = H^-1 e_j / (H^-1)_jj``, ``H = J^T J``, then ``corrections`` Gauss-Newton steps of the
+    others with the estimate's Jacobian), and compares the cost's rise with the quadratic's,
+    ``t^2 se_j^2 / (H^-1)_jj``, at ``t = -c`` and ``+c`` for each level ``c`` in ``probes``:
+
+        ratio(t) = [|r(t)|^2 - |r|^2 - 2 g^T delta(t)] / [t^2 se_j^2 / (H^-1)_jj],  g = J^T r
+
+    (``g`` is zero at a minimum of this cost; where these residuals are part of a longer record,
+    it keeps the rest of the record's pull). A ratio of 1 is the quadratic. Where it is below 1
+    the profile interval at level ``c`` is wider than ``c`` standard errors; its half-width ``h``
+    is where the signed root ``s(t) = |t| sqrt(ratio(t))`` reaches ``c``: a second probe at
+    ``t1 = c / sqrt(ratio(c))`` (where ``s`` would reach ``c`` if the ratio stayed), and ``h`` by
+    the secant through ``s(c)`` and ``s(t1)`` (``t1`` itself if the model cannot be run there).
+    The rule, per unknown:
+
+    - ``widening = max(1, max h / c)`` over the levels and sides: the standard error becomes the
+      half-width of the widest profile interval probed over its level (never narrower than the
+      quadratic's: a steep side is left alone);
+    - ``nonlinear`` when ``widening`` exceeds ``MAX_PROFILE_WIDENING`` (or the cost does not
+      rise on a side: a lower cost there): the interval is more than twice the quadratic's, the
+      cost no longer bends as a standard error assumes, and the parameter is
+      ``not_identifiable``.
+
+    A probe whose residuals are not finite (the model cannot be run there: it falls) is a steep
+    side, ratio infinite.
+
+    Parameters
+    ----------
+    residual_of : callable
+        ``residual_of(delta)``, ``delta`` (n_unknowns, M) changes of the unknowns from the
+        estimate, returns the residuals (n_obs, M) there.
+    jacobian : numpy.ndarray (n_obs, n_unknowns)
+        d(residual)/d(unknowns) at the estimate, in the units of ``se``.
+    residual : numpy.ndarray (n_obs,)
+        The residuals at the estimate.
+    se : numpy.ndarray (n_unknowns,)
+        Standard errors of the unknowns (those of the probed ones are used).
+    probed : numpy.ndarray of bool (n_unknowns,)
+        The unknowns to check; the others take part in the profiles.
+    probes : tuple of float
+        Probe levels [standard errors], default ``PROFILE_PROBES``.
+    corrections : int
+        Gauss-Newton steps of the other unknowns at each probe, default ``PROFILE_CORRECTIONS``.
+
+    Returns
+    -------
+    widening : numpy.ndarray (n_unknowns,)
+        The factor (at least 1; 1 for unknowns not probed, inf where the cost does not rise)
+        that takes the standard error to the profile interval's half-width over its level.
+    nonlinear : numpy.ndarray of bool (n_unknowns,)
+        Unknowns whose widening exceeds ``MAX_PROFILE_WIDENING``.
+    ratio : numpy.ndarray (n_unknowns, 2 len(probes))
+        The ratios at ``-c`` and ``+c`` for each level in order (NaN for unknowns not probed).
+    """
+    jacobian, residual, se = (np.asarray(a, float) for a in (jacobian, residual, se))
+    n = jacobian.shape[1]
+    probed = np.flatnonzero(np.asarray(probed, bool) & np.isfinite(se) & (se > 0))
+    levels = np.array([side * c for c in probes for side in (-1.0, 1.0)])
+    widening, nonlinear = np.ones(n), np.zeros(n, bool)
+    ratio = np.full((n, levels.size), np.nan)
+    if probed.size == 0:
+        return widening, nonlinear, ratio
+    profile = _Profile(residual_of, jacobian, residual, se, corrections)
+    first = [(j, t) for j in probed for t in levels]
+    ratios = profile.ratios(first)
+    ratio[probed] = ratios.reshape(probed.size, levels.size)
+    flat = [m for m, value in enumerate(ratios) if 0 < value < 1 - FLAT_TOLERANCE]
+    second = [(first[m][0], first[m][1] / np.sqrt(ratios[m])) for m in flat]
+    further = profile.ratios(second) if second else np.empty(0)
+    for m, value in enumerate(ratios):  # no rise at all on a side: no interval closes there
+        if value <= 0:
+            widening[first[m][0]] = np.inf
+    for m, (j, t1), value in zip(flat, second, further, strict=True):
+        c = abs(first[m][1])
+        t1 = abs(t1)
+        s_c, s_1 = c * np.sqrt(ratios[m]), t1 * np.sqrt(max(value, 0.0))
+        if not np.isfinite(value):
+            half = t1  # the model cannot be run at t1: the level is reached before it
+        elif s_1 > s_c:
+            half = c + (c - s_c) * (t1 - c) / (s_1 - s_c)
+        else:
+            half = np.inf  # the cost falls again beyond c: no interval closes on this side
+        widening[j] = max(widening[j], half / c)
+    nonlinear[probed] = ~(widening[probed] <= MAX_PROFILE_WIDENING)
+    return widening, nonlinear, ratio
+
+
+class _Profile:
+    """The cost's rise along profile lines, against the quadratic's (profile_check)."""
+
+    def __init__(self, residual_of, jacobian: np.ndarray, residual: np.ndarray, se: np.ndarray,
+                 corrections: int) -> None:
+        self.residual_of, self.jacobian, self.residual, self.se = residual_of, jacobian, residual, se
+        self.corrections = corrections
+        self.scale = np.linalg.norm(jacobian, axis=0)
+        self.scale[self.scale == 0] = 1.0
+        info = (jacobian / self.scale).T @ (jacobian / self.scale)
+        self.inverse = np.linalg.pinv(info, rcond=RANK_TOLERANCE, hermitian=True) / np.outer(self.scale, self.scale)
+        self.gradient = jacobian.T @ residual
+
+    def ratios(self, pairs: list[tuple[int, float]]) -> np.ndarray:
+        """ratio(t) for each (unknown j, t in its standard errors); inf where not finite."""
+        n = self.jacobian.shape[1]
+        delta, quadratic = np.zeros((n, len(pairs))), np.empty(len(pairs))
+        for m, (j, t) in enumerate(pairs):
+            delta[:, m] = self.inverse[:, j] / self.inverse[j, j] * self.se[j] * t
+            quadratic[m] = t**2 * self.se[j] ** 2 / self.inverse[j, j]
+        for _ in range(self.corrections):  # the others to their lowest cost, Gauss-Newton
+            residuals = self.residual_of(delta)
+            for m, (j, _) in enumerate(pairs):
+                others = np.flatnonzero(np.arange(n) != j)
+                scale = self.scale[others]
+                jo = self.jacobian[:, others] / scale
+                pull = jo.T @ residuals[:, m] - self.gradient[others] / scale
+                change = np.linalg.pinv(jo.T @ jo, rcond=RANK_TOLERANCE, hermitian=True) @ pull / scale
+                delta[others, m] -= np.where(np.isfinite(change), change, 0.0)
+        residuals = self.residual_of(delta)
+        with np.errstate(all="ignore"):
+            rise = np.sum(residuals**2, axis=0) - self.residual @ self.residual - 2 * self.gradient @ delta
+            ratios = rise / quadratic
+        ratios[~np.isfinite(ratios)] = np.inf
+        return ratios
 
 
 def correlation_of(cov: np.ndarray) -> np.ndarray:
