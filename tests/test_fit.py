@@ -8,6 +8,7 @@ noise, and that the standard errors are calibrated over noise seeds (RMS of z ne
 import json
 import subprocess
 import sys
+from dataclasses import replace
 
 import numpy as np
 import pandas as pd
@@ -16,7 +17,16 @@ import pytest
 from dipfit import DIP, Body
 from dipfit.controller import GAIN_NAMES, ClosedLoop, Gains
 from dipfit.fitting import PASSIVE, Bounds, FitError, FitOptions, Step, estimate_schedule, fit, fit_step
-from dipfit.fitting.statistics import correlation_of, covariance, information_criteria, ljung_box, lowband_excess
+from dipfit.fitting.statistics import (
+    MAX_PROFILE_WIDENING,
+    MAX_RELATIVE_SE,
+    PROFILE_PROBES,
+    correlation_of,
+    covariance,
+    information_criteria,
+    ljung_box,
+    lowband_excess,
+)
 from dipfit.io import read_trial, write_trial
 from dipfit.protocols import stepped
 from dipfit.simulation import simulate
@@ -89,14 +99,77 @@ def saturated_trial(dip, tmp_path_factory):
     return read_trial(path), result, float(result.time[np.argmax(z > 0.01)])
 
 
-def test_twin_with_saturation_and_the_take_over(saturated_trial):
+@pytest.fixture(scope="module")
+def saturated_table(saturated_trial):
+    return fit(saturated_trial[0], mode="per-step")
+
+
+def test_twin_with_saturation_and_the_take_over(saturated_trial, saturated_table):
     # Saturation on: the data come from the exact clamp, the fit uses the smooth one.
-    trial, result, _ = saturated_trial
+    _, result, _ = saturated_trial
     assert result.cop.max() == pytest.approx(result.toe, abs=1e-6)  # the CoP reaches the toe edge
     assert result.cop_inside_bos()
-    table = fit(trial, mode="per-step")
-    for fitted in table.results:
+    for fitted in saturated_table.results:
         check_twin(fitted, limit=3.5)
+
+
+def test_the_profile_check_widens_only_and_flags_what_it_widens_beyond_twofold(saturated_table):
+    for fitted in saturated_table.results:
+        widening, ratio = fitted.extra["profile_widening"], fitted.extra["profile_ratio"]
+        assert widening.shape == (8,) and ratio.shape == (8, 2 * len(PROFILE_PROBES))
+        assert np.all(widening >= 1.0)  # a steep side never narrows a standard error
+        for j, name in enumerate(GAIN_NAMES):
+            if fitted.flags[name] == "ok":
+                assert widening[j] <= MAX_PROFILE_WIDENING
+                assert fitted.se[j] <= MAX_RELATIVE_SE * abs(fitted.gains.to_vector()[j])
+            elif fitted.flags[name] == "at_bound":
+                assert widening[j] == 1.0 and np.all(np.isnan(ratio[j]))  # not probed
+
+
+def test_the_profile_checks_rule_sets_the_standard_errors_and_flags(saturated_trial, saturated_table, monkeypatch):
+    # The rule as fit applies it, with the check's answer given: widened standard errors, and
+    # "not_identifiable" for a widening beyond twofold or a widened standard error above 50 %.
+    from dipfit.fitting import api
+
+    trial = saturated_trial[0]
+    fitted = next(r for r in saturated_table.results if all(f == "ok" for f in r.flags.values()))
+    before = replace(fitted, se=fitted.se / fitted.extra["profile_widening"],
+                     extra={k: v for k, v in fitted.extra.items() if not k.startswith("profile")})
+    relative = before.se / np.abs(before.gains.to_vector())
+    widening = np.ones(4 + 8)  # the step's initial state, then its eight parameters
+    widening[4 + 0] = 1.5  # kp_ankle: widened, stays ok
+    widening[4 + 1] = 1.1 * MAX_PROFILE_WIDENING  # kp_hip: too far from its quadratic
+    widening[4 + 2] = 1.01 * MAX_RELATIVE_SE / relative[2]  # kd_ankle: widened past 50 %
+    nonlinear = widening > MAX_PROFILE_WIDENING
+    monkeypatch.setattr(api, "profile_check", lambda *args, **kwargs: (widening, nonlinear, np.ones((12, 4))))
+    loop = api._fitting_loop(trial.body, saturation=True, strategy="takeover", bos="functional",
+                             options=FitOptions())
+    checked = api._profile_checked(loop, trial.fit_steps([fitted.frequency])[0], before, x0_free=True)
+    np.testing.assert_allclose(checked.se, before.se * widening[4:])
+    assert [checked.flags[n] for n in GAIN_NAMES[:3]] == ["ok", "not_identifiable", "not_identifiable"]
+    assert all(checked.flags[n] == "ok" for n in GAIN_NAMES[3:])
+
+
+def test_the_profile_checks_runs_are_the_fits_single_shooting(saturated_trial):
+    # The check's batched runs (PROBE_CHUNK intervals a call, runs side by side) against
+    # nlp.rollout, the fit's own single shooting, for three initial states and parameter sets.
+    from dipfit.fitting import api, nlp
+    from dipfit.fitting.problem import Record
+
+    trial = saturated_trial[0]
+    loop = api._fitting_loop(trial.body, saturation=True, strategy="takeover", bos="functional",
+                             options=FitOptions())
+    step = trial.fit_steps([0.3])[0]
+    record = Record.of_step(step)
+    inputs = record.stage_inputs(None)
+    p_ref = tuple(Gains.default_for(trial.body).to_vector())
+    rng = np.random.default_rng(4)
+    x0 = np.array([0.01, -0.02, 0.0, 0.05])[:, None] * rng.uniform(0.5, 1.5, (1, 3))
+    s = (TRUTH.to_vector() / p_ref)[:, None] * rng.uniform(0.9, 1.1, (8, 3))
+    runs = api._probe_angles(loop, record, inputs, x0, s, p_ref)
+    for m in range(3):
+        alone = nlp.rollout(loop, record, inputs, x0[:, m], s[:, m][None, :], p_ref)
+        np.testing.assert_allclose(runs[:, :, m], alone[0:2].T, rtol=0, atol=1e-12)
 
 
 def test_the_mode_change_is_timed_from_the_data(saturated_trial):

@@ -21,13 +21,20 @@ How a trial is fitted (docs/fit.md gives the measurements behind each choice):
    only, a flag per parameter (``ok``, ``at_bound``, ``not_identifiable``), a residual whiteness
    test (``Rejected_Model_Mismatch``), AIC and BIC per step and per trial. A failed step has NaN
    gains, standard errors and correlations, in the files and in the result objects.
+5. **The profile check** of the reported steps
+   ([`profile_check`][dipfit.fitting.statistics.profile_check]): the cost of each step's own
+   samples along each ``ok`` parameter's profile line at 2 and 4 standard errors; a standard
+   error is widened where the cost is flatter than its quadratic, and the parameter flagged
+   ``not_identifiable`` where it is much flatter.
 """
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, replace
+from functools import lru_cache
 
+import casadi as ca
 import numpy as np
 import pandas as pd
 
@@ -45,6 +52,7 @@ from dipfit.fitting.statistics import (
     information_criteria,
     ljung_box,
     lowband_excess,
+    profile_check,
 )
 from dipfit.limits import require_fit_memory
 from dipfit.model import DIP
@@ -190,7 +198,9 @@ class FitResult:
     message: str
     gains: Gains | None
     se: np.ndarray
-    """Standard errors of the eight parameters, GAIN_NAMES order, SI units (inf: undetermined)."""
+    """Standard errors of the eight parameters, GAIN_NAMES order, SI units (inf: undetermined);
+    from [`fit`][dipfit.fitting.api.fit] and [`fit_step`][dipfit.fitting.api.fit_step], those of
+    the ``ok`` parameters widened by the profile check (``extra["profile_widening"]``)."""
     correlation: np.ndarray
     """8 x 8 correlation matrix of the parameters, within [-1, 1] (NaN where undefined)."""
     flags: dict
@@ -621,6 +631,95 @@ def _assess(problem: _Problem, solved: _Solved, seconds: float, starts: int, agr
     return results
 
 
+#: Sampling intervals per call of the profile check's batched runs: one compiled map of this
+#: length serves every step (about 1 us per sample and run; a map over a whole step takes 0.4 s
+#: to build, and the threaded map runs 7 times slower, measured on 32 runs of 3,333 samples).
+PROBE_CHUNK = 100
+
+
+@lru_cache(maxsize=16)
+def _probe_map(loop: ClosedLoop, dt: float, p_ref: tuple[float, ...], runs: int) -> ca.Function:
+    """PROBE_CHUNK intervals of ``runs`` single-shooting runs side by side: (x (4, runs), stage
+    inputs (3 n_inputs, PROBE_CHUNK), s (8, runs)) -> states (4, PROBE_CHUNK runs), time-major."""
+    phi, _ = nlp.blocks(loop, dt, p_ref)
+    x = ca.MX.sym("x", loop.n_states, runs)
+    r = ca.MX.sym("r", phi.size1_in(1))
+    s = ca.MX.sym("s", phi.size1_in(2), runs)
+    one = ca.Function("probe_step", [x, r, s], [phi.map(runs, "serial")(x, ca.repmat(r, 1, runs), s)])
+    return one.mapaccum(PROBE_CHUNK)
+
+
+def _probe_angles(loop: ClosedLoop, record: Record, inputs: np.ndarray, x0: np.ndarray, s: np.ndarray,
+                  p_ref: tuple[float, ...]) -> np.ndarray:
+    """Angles (N, 2, M) of M single-shooting runs over a one-step record, from the states x0
+    (4, M) with the scaled parameters s (8, M) (the fit's discretisation, as nlp.rollout)."""
+    runs, n = x0.shape[1], record.n
+    step = _probe_map(loop, record.dt, p_ref, runs)
+    chunks = -(-(n - 1) // PROBE_CHUNK)
+    padded = np.vstack([inputs, np.repeat(inputs[-1:], chunks * PROBE_CHUNK - (n - 1), axis=0)])
+    angles = np.empty((n, 2, runs))
+    angles[0] = x0[0:2]
+    x = np.asarray(x0, float)
+    for c in range(chunks):
+        states = np.array(step(x, padded[c * PROBE_CHUNK : (c + 1) * PROBE_CHUNK].T, s))
+        states = states.reshape(loop.n_states, PROBE_CHUNK, runs)
+        first, last = 1 + c * PROBE_CHUNK, min(1 + (c + 1) * PROBE_CHUNK, n)
+        angles[first:last] = states[0:2, : last - first].transpose(1, 0, 2)
+        x = states[:, -1]
+    return angles
+
+
+def _profile_checked(loop: ClosedLoop, step: Step, result: FitResult, *, x0_free: bool) -> FitResult:
+    """``result`` after the profile check (statistics.profile_check) on the step's own samples.
+
+    The profile lines run through the step's own free parameters (and its initial state when
+    ``x0_free``: a step fitted on its own, or the first of a whole trial); the neighbours of a
+    whole-trial step, the shared parameters and the event times stay at the estimate. The
+    ``ok`` parameters are probed: their standard errors are widened by the check's factor, and
+    those whose cost is far from quadratic, or whose widened standard error exceeds
+    MAX_RELATIVE_SE, become "not_identifiable". ``extra`` gets ``profile_widening`` (8,) and
+    ``profile_ratio`` (8, 4) (NaN for parameters not probed)."""
+    if not result.success or result.extra.get("nodes") is None or "profile_widening" in result.extra:
+        return result
+    p_ref = Gains.default_for(loop.dip.body, gravity=loop.dip.gravity).to_vector()
+    schedule = result.extra.get("schedule")
+    record = Record.of_step(step, schedule)
+    inputs = record.stage_inputs(schedule)
+    nodes = result.extra["nodes"]
+    s = result.gains.to_vector() / p_ref
+    shared = set(result.extra.get("shared", ()))
+    own = [j for j, name in enumerate(GAIN_NAMES)
+           if result.flags[name] != "at_bound" and name not in shared and np.isfinite(result.se[j])]
+    n_x0 = nlp.NX if x0_free else 0
+    jac = nlp.sensitivity(loop, record, inputs, nodes, s[None, :], tuple(p_ref))
+    columns = list(range(n_x0)) + [nlp.NX + j for j in own]
+    se = np.concatenate([np.full(n_x0, np.nan), result.se[own] / p_ref[own]])
+    probed = np.array([False] * n_x0 + [result.flags[GAIN_NAMES[j]] == "ok" for j in own])
+
+    def residual_of(delta: np.ndarray) -> np.ndarray:
+        runs = delta.shape[1]
+        x0 = np.repeat(nodes[:, :1], runs, axis=1) + (delta[:n_x0] if x0_free else 0.0)
+        scaled = np.repeat(s[:, None], runs, axis=1)
+        scaled[own] += delta[n_x0:]
+        angles = _probe_angles(loop, record, inputs, x0, scaled, tuple(p_ref))
+        return (angles - record.q[:, :, None]).reshape(2 * record.n, runs)
+
+    at_estimate = residual_of(np.zeros((len(columns), 1)))[:, 0]  # the runs' own discretisation
+    widening, nonlinear, ratio = profile_check(residual_of, jac[:, columns], at_estimate, se, probed)
+    estimate = result.gains.to_vector()
+    se_out, flags = result.se.copy(), dict(result.flags)
+    widening_out, ratio_out = np.ones(8), np.full((8, ratio.shape[1]), np.nan)
+    for a, j in enumerate(own):
+        c = n_x0 + a
+        widening_out[j], ratio_out[j] = widening[c], ratio[c]
+        if probed[c]:
+            se_out[j] *= widening[c]
+            if nonlinear[c] or not se_out[j] <= MAX_RELATIVE_SE * abs(estimate[j]):
+                flags[GAIN_NAMES[j]] = "not_identifiable"
+    return replace(result, se=se_out, flags=flags,
+                   extra={**result.extra, "profile_widening": widening_out, "profile_ratio": ratio_out})
+
+
 def _agreeing(best: np.ndarray, candidates: list[np.ndarray], se_scaled: np.ndarray) -> int:
     """How many candidate solutions lie within one standard error (or 1 %) of the best one."""
     tolerance = np.where(np.isfinite(se_scaled), np.maximum(se_scaled, 0.01 * np.abs(best)), 0.01 * np.abs(best))
@@ -880,7 +979,10 @@ def fit(trial, *, steps=None, saturation: bool = True, strategy="takeover", mode
     Returns
     -------
     GainTable
-        A row per step; ``mode``, ``schedule``, trial ``aic`` and ``bic``.
+        A row per step; ``mode``, ``schedule``, trial ``aic`` and ``bic``. The reported steps'
+        ``ok`` parameters have passed the profile check
+        ([`profile_check`][dipfit.fitting.statistics.profile_check]): their standard errors are
+        widened where the cost is flatter than its quadratic (``extra["profile_widening"]``).
 
     Raises
     ------
@@ -962,7 +1064,8 @@ def fit(trial, *, steps=None, saturation: bool = True, strategy="takeover", mode
             if progress is not None:
                 progress(len(step_list), len(step_list), why)
         aic, bic = _trial_criteria(results)
-        return GainTable(results, mode="per-step", schedule=schedule, aic=aic, bic=bic,
+        checked = [_profile_checked(loop, step, r, x0_free=True) for step, r in zip(step_list, results, strict=True)]
+        return GainTable(checked, mode="per-step", schedule=schedule, aic=aic, bic=bic,
                          seconds=time.perf_counter() - started, bounds=bounds, notes=notes)
 
     if not whole:
@@ -1008,6 +1111,8 @@ def fit(trial, *, steps=None, saturation: bool = True, strategy="takeover", mode
     n_obs = sum(r.measured.size for r in whole_results)
     k_free = len(problem.shared) + len(problem.layout.own) * problem.n_steps + nlp.NX
     aic, bic = information_criteria(rss, n_obs, k_free)
+    whole_results = [_profile_checked(loop, step, r, x0_free=k == 0)
+                     for k, (step, r) in enumerate(zip(record.steps, whole_results, strict=True))]
     return GainTable(whole_results, mode="whole-trial", schedule=schedule, aic=aic, bic=bic,
                      seconds=time.perf_counter() - started, bounds=bounds, notes=notes)
 
@@ -1082,7 +1187,9 @@ def fit_step(step: Step, body=None, *, gains0: Gains | None = None, bounds: Boun
     Returns
     -------
     FitResult
-        The step's fit (from one start: the further starts are [`fit`][dipfit.fitting.api.fit]'s).
+        The step's fit (from one start: the further starts are [`fit`][dipfit.fitting.api.fit]'s),
+        after the profile check of its ``ok`` parameters
+        ([`profile_check`][dipfit.fitting.statistics.profile_check]).
 
     Raises
     ------
@@ -1107,7 +1214,7 @@ def fit_step(step: Step, body=None, *, gains0: Gains | None = None, bounds: Boun
     starts = None if gains0 is None else [gains0.to_vector()[None, :]]
     results, _, _ = fit_records(loop, [Record.of_step(step, schedule)], schedule=schedule, bounds=bounds,
                                 options=options, starts=starts, timed_events=options.profile_events)
-    return results[0]
+    return _profile_checked(loop, step, results[0], x0_free=True)
 
 
 def replace_options(options: FitOptions, **changes) -> FitOptions:

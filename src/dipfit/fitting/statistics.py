@@ -165,6 +165,8 @@ def profile_check(residual_of, jacobian: np.ndarray, residual: np.ndarray, se: n
     is where the signed root ``s(t) = |t| sqrt(ratio(t))`` reaches ``c``: a second probe at
     ``t1 = c / sqrt(ratio(c))`` (where ``s`` would reach ``c`` if the ratio stayed), and ``h`` by
     the secant through ``s(c)`` and ``s(t1)`` (``t1`` itself if the model cannot be run there).
+    Below a ratio of ``MAX_PROFILE_WIDENING^-2`` that first estimate ``t1`` is the answer: it
+    is already beyond the flag's limit.
     The rule, per unknown:
 
     - ``widening = max(1, max h / c)`` over the levels and sides: the standard error becomes the
@@ -218,12 +220,14 @@ def profile_check(residual_of, jacobian: np.ndarray, residual: np.ndarray, se: n
     first = [(j, t) for j in probed for t in levels]
     ratios = profile.ratios(first)
     ratio[probed] = ratios.reshape(probed.size, levels.size)
-    flat = [m for m, value in enumerate(ratios) if 0 < value < 1 - FLAT_TOLERANCE]
+    # Flat sides get a second probe; where the first already widens beyond MAX_PROFILE_WIDENING
+    # (or the cost does not rise at all: no interval closes there) the verdict is in.
+    flat = [m for m, value in enumerate(ratios) if MAX_PROFILE_WIDENING**-2 <= value < 1 - FLAT_TOLERANCE]
+    for m, value in enumerate(ratios):
+        if value < MAX_PROFILE_WIDENING**-2:
+            widening[first[m][0]] = max(widening[first[m][0]], 1 / np.sqrt(value) if value > 0 else np.inf)
     second = [(first[m][0], first[m][1] / np.sqrt(ratios[m])) for m in flat]
     further = profile.ratios(second) if second else np.empty(0)
-    for m, value in enumerate(ratios):  # no rise at all on a side: no interval closes there
-        if value <= 0:
-            widening[first[m][0]] = np.inf
     for m, (j, t1), value in zip(flat, second, further, strict=True):
         c = abs(first[m][1])
         t1 = abs(t1)
