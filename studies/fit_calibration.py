@@ -3,9 +3,11 @@
 For each body (the 68 kg subject of the issue with its gains, and an 85 kg de Leva subject with
 gains 10-20 % away from its defaults), the paper's whole stepped protocol is simulated once with
 the saturation and the take-over; then, for each noise seed, 0.1 deg of white noise is added to
-the angles and the trial is fitted by ``dipfit.fitting.fit`` (whole-trial mode). Reported per
-body and over all: steps that succeed, parameters flagged ok, the RMS and the largest |z| of the
-ok parameters, z = (estimate - truth) / standard error, and the time per trial.
+the angles and the trial is fitted by ``dipfit.fitting.fit`` (whole-trial mode). Each body draws
+its noise from its own stream (``NOISE_SEED``, the body's index, the seed): the same seed gives
+the two bodies independent noise. Reported per body and over all: steps that succeed,
+parameters flagged ok, the RMS and the largest |z| of the ok parameters, z = (estimate - truth)
+/ standard error, how many lie beyond 3 and 4 standard errors, and the time per trial.
 
 Run: ``python studies/fit_calibration.py [--seeds 20] [--out study-fit-calibration]`` (about a
 minute per trial on this 2-core machine).
@@ -27,6 +29,8 @@ from dipfit.io import read_trial, write_trial
 from dipfit.simulation import simulate
 
 NOISE = np.radians(0.1)
+#: Entropy of the noise streams: body b's seed s draws from default_rng([NOISE_SEED, b, s]).
+NOISE_SEED = 1000
 
 
 def cases():
@@ -42,13 +46,13 @@ def cases():
 def run(out: Path, seeds: int) -> pd.DataFrame:
     out.mkdir(parents=True, exist_ok=True)
     rows = []
-    for name, (body, truth) in cases().items():
+    for b, (name, (body, truth)) in enumerate(cases().items()):
         clean = simulate(ClosedLoop(DIP(body), truth), stepped())
         if clean.fell:
             raise SystemExit(f"{name}: the twin fell ({clean.message})")
         for seed in range(seeds):
             data = clean.to_dataframe()[["time_s", "frequency_hz", "target_m", "ankle_rad", "hip_rad"]]
-            rng = np.random.default_rng(1000 + seed)
+            rng = np.random.default_rng([NOISE_SEED, b, seed])
             for column in ("ankle_rad", "hip_rad"):
                 data[column] = data[column] + rng.normal(0, NOISE, len(data))
             path = out / f"twin_{name.replace(' ', '')}_{seed}.csv"
@@ -65,6 +69,11 @@ def run(out: Path, seeds: int) -> pd.DataFrame:
                     row[f"{parameter}_flag"] = result.flags[parameter]
                     row[f"{parameter}_z"] = ((result.gains.to_vector()[j] - truth.to_vector()[j]) / result.se[j]
                                              if result.success else np.nan)
+                    # The profile check: its widening, and whether the parameter was ok before it
+                    # (probed): z times the widening is the quadratic standard error's z.
+                    ratio = result.extra.get("profile_ratio") if result.success else None
+                    row[f"{parameter}_widening"] = result.extra["profile_widening"][j] if ratio is not None else np.nan
+                    row[f"{parameter}_probed"] = bool(ratio is not None and np.isfinite(ratio[j]).any())
                 rows.append(row)
             path.unlink()
             path.with_suffix(".json").unlink()
@@ -75,20 +84,32 @@ def run(out: Path, seeds: int) -> pd.DataFrame:
 
 
 def summary(table: pd.DataFrame) -> pd.DataFrame:
+    """Per body and over all: steps fitted, the share of parameters ok, and the z of the ok ones
+    (RMS, largest, beyond 3 and 4 standard errors), with the profile check (as reported) and
+    without it (``_quadratic``: the parameters ok before the check, with the quadratic's standard
+    errors)."""
     rows = []
     for name, group in [*table.groupby("body"), ("all", table)]:
-        z = []
-        for parameter in GAIN_NAMES:
-            ok = group[group.success & (group[f"{parameter}_flag"] == "ok")]
-            z += list(ok[f"{parameter}_z"])
-        z = np.asarray(z)
         trials = group.groupby("seed").ngroups if name != "all" else group.groupby(["body", "seed"]).ngroups
-        rows.append({"body": name, "trials": trials,
-                     "steps_ok_min": int(group.groupby(["body", "seed"]).success.sum().min()),
-                     "steps_ok_mean": float(group.groupby(["body", "seed"]).success.sum().mean()),
-                     "params_ok_fraction": z.size / (8 * len(group)), "rms_z": float(np.sqrt(np.mean(z**2))),
-                     "max_abs_z": float(np.abs(z).max()), "within_4_se": float(np.mean(np.abs(z) <= 4)),
-                     "seconds_median": float(group.groupby(["body", "seed"]).seconds.first().median())})
+        row = {"body": name, "trials": trials,
+               "steps_ok_min": int(group.groupby(["body", "seed"]).success.sum().min()),
+               "steps_ok_mean": float(group.groupby(["body", "seed"]).success.sum().mean())}
+        for suffix in ("", "_quadratic"):
+            z = []
+            for parameter in GAIN_NAMES:
+                if suffix:
+                    ok = group[group.success & group[f"{parameter}_probed"]]
+                    z += list(ok[f"{parameter}_z"] * ok[f"{parameter}_widening"])
+                else:
+                    ok = group[group.success & (group[f"{parameter}_flag"] == "ok")]
+                    z += list(ok[f"{parameter}_z"])
+            z = np.asarray(z)
+            row.update({f"params_ok_fraction{suffix}": z.size / (8 * len(group)),
+                        f"rms_z{suffix}": float(np.sqrt(np.mean(z**2))), f"max_abs_z{suffix}": float(np.abs(z).max()),
+                        f"beyond_3_se{suffix}": int(np.sum(np.abs(z) > 3)),
+                        f"beyond_4_se{suffix}": int(np.sum(np.abs(z) > 4))})
+        row["seconds_median"] = float(group.groupby(["body", "seed"]).seconds.first().median())
+        rows.append(row)
     return pd.DataFrame(rows)
 
 
