@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import builtins
 import dataclasses
+import gc
 import json
 import os
 import queue
@@ -214,6 +215,10 @@ def _worker(jobs_fd: int) -> dict:
     """The worker: import the plots, then fork a drawing process for each figure sent; returns
     the first failure of its drawing processes (or success), with all their warnings."""
     os.setpgid(0, 0)  # its own process group, which the parent kills on a failure
+    # No garbage collection in the worker and its drawing processes: importing matplotlib spends
+    # a tenth of its time (0.06-0.1 s) collecting, and each process lives for one command, then
+    # exits without freeing anything.
+    gc.disable()
     # While the parent simulates: the figures' modules, the backend and PNG writer that saving a
     # figure imports, the font every label uses; each drawing process inherits them.
     from matplotlib.backends import backend_agg  # noqa: F401
