@@ -139,17 +139,27 @@ def _parameter_names(text: str) -> list[str]:
 
 
 def _simulate_command(args: argparse.Namespace) -> int:
-    import numpy  # noqa: F401  (imported once, for this process and the figure worker)
+    import gc
 
-    from dipfit._drawing import Figures
-
-    # The figure worker forks now, so that it imports matplotlib while this process imports
-    # CasADi and simulates (it is killed if the run fails before it is handed over).
-    figures = Figures(parallel=True)
+    # A command of about a second: no garbage collection while it imports and simulates (a tenth
+    # of the imports' time, measured), and none inherited by the figure worker.
+    collecting = gc.isenabled()
+    gc.disable()
     try:
-        return _simulate(args, figures)
+        import numpy  # noqa: F401  (imported once, for this process and the figure worker)
+
+        from dipfit._drawing import Figures
+
+        # The figure worker forks now, so that it imports matplotlib while this process imports
+        # CasADi and simulates (it is killed if the run fails before it is handed over).
+        figures = Figures(parallel=True)
+        try:
+            return _simulate(args, figures)
+        finally:
+            figures.abort()
     finally:
-        figures.abort()
+        if collecting:
+            gc.enable()
 
 
 def _simulate(args: argparse.Namespace, figures) -> int:
