@@ -74,6 +74,9 @@ def run(out: Path, seeds: int) -> pd.DataFrame:
                     ratio = result.extra.get("profile_ratio") if result.success else None
                     row[f"{parameter}_widening"] = result.extra["profile_widening"][j] if ratio is not None else np.nan
                     row[f"{parameter}_probed"] = bool(ratio is not None and np.isfinite(ratio[j]).any())
+                    row[f"{parameter}_z_quadratic"] = ((result.gains.to_vector()[j] - truth.to_vector()[j])
+                                                       / result.extra["quadratic_se"][j] if ratio is not None
+                                                       else np.nan)
                 rows.append(row)
             path.unlink()
             path.with_suffix(".json").unlink()
@@ -87,7 +90,8 @@ def summary(table: pd.DataFrame) -> pd.DataFrame:
     """Per body and over all: steps fitted, the share of parameters ok, and the z of the ok ones
     (RMS, largest, beyond 3 and 4 standard errors), with the profile check (as reported) and
     without it (``_quadratic``: the parameters ok before the check, with the quadratic's standard
-    errors)."""
+    errors; in a table without ``<name>_z_quadratic`` columns those the check widened
+    infinitely are left out and counted in ``unbounded``)."""
     rows = []
     for name, group in [*table.groupby("body"), ("all", table)]:
         trials = group.groupby("seed").ngroups if name != "all" else group.groupby(["body", "seed"]).ngroups
@@ -97,9 +101,14 @@ def summary(table: pd.DataFrame) -> pd.DataFrame:
         for suffix in ("", "_quadratic"):
             z = []
             for parameter in GAIN_NAMES:
-                if suffix:
+                if suffix and f"{parameter}_z_quadratic" in group:
                     ok = group[group.success & group[f"{parameter}_probed"]]
-                    z += list(ok[f"{parameter}_z"] * ok[f"{parameter}_widening"])
+                    z += list(ok[f"{parameter}_z_quadratic"])
+                elif suffix:  # a table from before quadratic_se: z times the widening, where finite
+                    ok = group[group.success & group[f"{parameter}_probed"]]
+                    bounded = np.isfinite(ok[f"{parameter}_widening"])
+                    row["unbounded"] = row.get("unbounded", 0) + int(np.sum(~bounded))
+                    z += list(ok[f"{parameter}_z"][bounded] * ok[f"{parameter}_widening"][bounded])
                 else:
                     ok = group[group.success & (group[f"{parameter}_flag"] == "ok")]
                     z += list(ok[f"{parameter}_z"])

@@ -204,6 +204,25 @@ def test_the_widened_standard_errors_remove_the_heavy_tail_of_a_bent_model():
     assert flagged < 0.1 * 600  # the check flags the few fits far out on the flat side only
 
 
+def test_a_cost_that_dips_again_beyond_the_probe_is_widened_from_the_further_probe():
+    # A constructed cost: the quadratic below the estimate, 90 % of it above up to 4 standard
+    # errors, then falling by 3 se^2 per standard error (another valley further out). The
+    # second probe at 4 / sqrt(0.9) sees a lower signed root than the first: the half-width is
+    # the first-order estimate from that further probe, not the secant (which would turn back).
+    se = 0.1
+
+    def rise(t):  # the cost's rise in se^2, t in standard errors
+        return np.where(t < 0, t**2, np.where(t <= 4, 0.9 * t**2, 0.9 * 16 - 3 * (t - 4)))
+
+    def residual_of(delta):
+        return np.vstack([np.sqrt(rise(delta[0] / se)) * se, np.zeros(delta.shape[1])])
+
+    widening, nonlinear, _ = profile_check(residual_of, np.array([[1.0], [0.0]]), np.zeros(2), np.array([se]),
+                                           np.ones(1, bool))
+    t1 = 4 / np.sqrt(0.9)
+    assert widening[0] == pytest.approx(t1 / np.sqrt(rise(t1)), rel=1e-9) and not nonlinear[0]
+
+
 def test_a_decay_too_fast_for_the_samples_is_not_identifiable():
     # A rate whose decay is over within the first samples: the faster, the less the data change,
     # so the cost flattens to a plateau on that side and no interval closes there.

@@ -677,8 +677,9 @@ def _profile_checked(loop: ClosedLoop, step: Step, result: FitResult, *, x0_free
     whole-trial step, the shared parameters and the event times stay at the estimate. The
     ``ok`` parameters are probed: their standard errors are widened by the check's factor, and
     those whose cost is far from quadratic, or whose widened standard error exceeds
-    MAX_RELATIVE_SE, become "not_identifiable". ``extra`` gets ``profile_widening`` (8,) and
-    ``profile_ratio`` (8, 4) (NaN for parameters not probed)."""
+    MAX_RELATIVE_SE, become "not_identifiable". ``extra`` gets ``profile_widening`` (8,),
+    ``profile_ratio`` (8, 4) (NaN for parameters not probed) and ``quadratic_se`` (8,), the
+    standard errors before the check."""
     if not result.success or result.extra.get("nodes") is None or "profile_widening" in result.extra:
         return result
     p_ref = Gains.default_for(loop.dip.body, gravity=loop.dip.gravity).to_vector()
@@ -717,7 +718,8 @@ def _profile_checked(loop: ClosedLoop, step: Step, result: FitResult, *, x0_free
             if nonlinear[c] or not se_out[j] <= MAX_RELATIVE_SE * abs(estimate[j]):
                 flags[GAIN_NAMES[j]] = "not_identifiable"
     return replace(result, se=se_out, flags=flags,
-                   extra={**result.extra, "profile_widening": widening_out, "profile_ratio": ratio_out})
+                   extra={**result.extra, "profile_widening": widening_out, "profile_ratio": ratio_out,
+                          "quadratic_se": result.se.copy()})
 
 
 def _agreeing(best: np.ndarray, candidates: list[np.ndarray], se_scaled: np.ndarray) -> int:

@@ -164,7 +164,9 @@ def profile_check(residual_of, jacobian: np.ndarray, residual: np.ndarray, se: n
     the profile interval at level ``c`` is wider than ``c`` standard errors; its half-width ``h``
     is where the signed root ``s(t) = |t| sqrt(ratio(t))`` reaches ``c``: a second probe at
     ``t1 = c / sqrt(ratio(c))`` (where ``s`` would reach ``c`` if the ratio stayed), and ``h`` by
-    the secant through ``s(c)`` and ``s(t1)`` (``t1`` itself if the model cannot be run there).
+    the secant through ``s(c)`` and ``s(t1)`` (``t1`` itself if the model cannot be run there;
+    ``c t1 / s(t1)``, the first-order estimate from the further probe, if the cost dips again
+    between them).
     Below a ratio of ``MAX_PROFILE_WIDENING^-2`` that first estimate ``t1`` is the answer: it
     is already beyond the flag's limit.
     The rule, per unknown:
@@ -236,8 +238,8 @@ def profile_check(residual_of, jacobian: np.ndarray, residual: np.ndarray, se: n
             half = t1  # the model cannot be run at t1: the level is reached before it
         elif s_1 > s_c:
             half = c + (c - s_c) * (t1 - c) / (s_1 - s_c)
-        else:
-            half = np.inf  # the cost falls again beyond c: no interval closes on this side
+        else:  # the cost dips again beyond c: the first-order estimate from the further probe
+            half = c * t1 / s_1 if s_1 > 0 else np.inf
         widening[j] = max(widening[j], half / c)
     nonlinear[probed] = ~(widening[probed] <= MAX_PROFILE_WIDENING)
     return widening, nonlinear, ratio
