@@ -2,7 +2,7 @@
 
 Linear per-step fits of twins with nonlinear passive joints (drift, coupling with kp and kd) and
 the model selection between the linear model per step and the nonlinear ones shared by all
-steps (dipfit.studies.coupling). About 15 minutes with --jobs 2 on a 2-core machine.
+steps (dipfit.studies.coupling). 12 minutes with --jobs 2 on a 2-core machine (docs/studies.md).
 """
 
 from __future__ import annotations
