@@ -293,8 +293,11 @@ def test_stale_locks_are_recognised_by_pid_and_start_time(tmp_path, holder, refu
 
 WRITER = textwrap.dedent("""
     import sys, time
-    from dipfit.errors import OutputError
-    from dipfit.io.outputs import output_folder
+    try:  # an interrupt while Python imports (long on a loaded machine) is an interrupt too
+        from dipfit.errors import OutputError
+        from dipfit.io.outputs import output_folder
+    except KeyboardInterrupt:
+        sys.exit(130)
     out, tag, n, pause = sys.argv[1], sys.argv[2], int(sys.argv[3]), float(sys.argv[4])
     try:
         with output_folder(out, command="writer " + tag) as staging:
