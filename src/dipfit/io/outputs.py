@@ -359,7 +359,8 @@ class OutputFolder:
         self._created = missing  # deepest first
         try:
             self._lock = _Lock(out, self.command)
-            self._lock.acquire()
+            with _signals_held():  # a Ctrl-C between creating the lock file and holding it left it behind
+                self._lock.acquire()
             self._recover()
             self._remove_stale_staging()
             self.manifest = read_manifest(out)
