@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import dipfit
-from dipfit import DIP, Body, Gains
+from dipfit import Body, Gains
 from dipfit._names import GAIN_NAMES, PASSIVE
 from dipfit.controller import (
     PASSIVE_MODELS,
@@ -203,16 +203,9 @@ def test_each_model_keeps_the_paper_subject_upright_on_the_stepped_protocol(dip,
 
 def _twin(tmp_path, body, gains, passive, seed, frequencies=(0.2, 0.5), periods=3):
     """A noisy twin (0.1 deg white noise, no saturation) with ``passive`` joints, as a trial file."""
-    loop = ClosedLoop(DIP(body), gains, saturation=False, passive=passive)
-    data = simulate(loop, stepped(frequencies, periods=periods)).to_dataframe()
-    data = data[["time_s", "frequency_hz", "target_m", "ankle_rad", "hip_rad"]].copy()
-    rng = np.random.default_rng(seed)
-    for column in ("ankle_rad", "hip_rad"):
-        data[column] += rng.normal(0, np.radians(0.1), len(data))
-    path = tmp_path / f"twin_{seed}.csv"
-    subject = {"id": "twin", "mass_kg": body.mass, "height_m": body.height, "foot_length_m": body.foot.length}
-    dipfit.write_trial(path, data, subject=subject, sampling_rate=100.0, source="twin", body=body)
-    return path
+    from dipfit.studies.coupling import Twin, write_twin
+
+    return write_twin(Twin("test", seed, body, gains, passive, seed), tmp_path, frequencies, periods)
 
 
 def test_the_loop_carries_a_nonlinear_models_fitted_fields_as_parameters(dip):

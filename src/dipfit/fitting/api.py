@@ -900,9 +900,7 @@ def _full_start(loop: ClosedLoop, start, n_steps: int) -> np.ndarray:
     """A start (n_steps, n_params) [SI] from one of 8 gains per step (the passive model's own
     fitted fields appended) or of all the loop's parameters."""
     start = np.atleast_2d(np.asarray(start, float))
-    if start.shape[-1] == 8 < loop.n_params:
-        start = np.hstack([start, np.tile(loop.passive.fitted_values(), (start.shape[0], 1))])
-    return start.reshape(n_steps, loop.n_params)
+    return np.array([loop.complete(row) for row in start]).reshape(n_steps, loop.n_params)
 
 
 def _needs_starts(result: FitResult, neighbours: list[FitResult]) -> bool:
@@ -1123,7 +1121,7 @@ def fit(trial, *, steps=None, saturation: bool = True, strategy="takeover", mode
 
     # 1. Per-step fits, each from its predecessor's estimate (or the defaults).
     results: list[FitResult] = []
-    guess = np.concatenate([Gains.default_for(body).to_vector(), loop.passive.fitted_values()])
+    guess = loop.parameter_vector()  # the body's default gains and the passive model's own fields
     for k, step in enumerate(step_list):
         record = Record.of_step(step, schedule)
         step_results, problem, _ = fit_records(loop, [record], schedule=schedule, bounds=bounds, options=options,
