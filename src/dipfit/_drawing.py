@@ -16,8 +16,10 @@ one-line error); leaving the ``with`` block on an exception (Ctrl-C included) ki
 clean-up removes the folder. A worker whose parent dies finds the end of its pipe and exits.
 
 The figures and their data go to the worker through a pipe as JSON and raw arrays (no pickle):
-a [`SimulationResult`][dipfit.simulation.SimulationResult], a mapping of column arrays, an
-array, numbers, strings, None and tuples. Warnings a worker raises are raised again in the caller.
+a [`SimulationResult`][dipfit.simulation.SimulationResult], a
+[`FitResult`][dipfit.fitting.api.FitResult] (the fields its figure reads), a mapping of column
+arrays, an array, numbers, strings, None and tuples. A worker runs one drawing process a core at
+a time. Warnings a worker raises are raised again in the caller.
 
 Forking is used only where it is safe and cheap: Linux, no other Python thread running, and no
 pyplot (a notebook's or a GUI's figures stay in their process). Anywhere else, and with
@@ -48,6 +50,8 @@ if TYPE_CHECKING:
 __all__ = ["Figures", "can_fork"]
 
 _LENGTH = struct.Struct("<Q")
+#: Drawing processes a worker runs at once: one a core (a fit's dozen figures, a cohort's more).
+_DRAWING_AT_ONCE = max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
 
 
 def can_fork() -> bool:
@@ -65,6 +69,12 @@ def _encode(value, arrays: list[np.ndarray]):
     if isinstance(value, np.ndarray):
         arrays.append(np.ascontiguousarray(value))
         return {"$array": len(arrays) - 1}
+    if type(value).__name__ == "FitResult" and dataclasses.is_dataclass(value):
+        # What fit_figure reads of a step's fit (its extra, schedule and correlations stay here).
+        fields = {name: getattr(value, name) for name in _FIT_FIELDS}
+        fields["gains"] = None if value.gains is None else value.gains.to_vector()
+        fields["flags"] = {str(k): str(v) for k, v in value.flags.items()}
+        return {"$fit": _encode(fields, arrays)}
     if isinstance(value, SimulationResult):
         fields = {f.name: getattr(value, f.name) for f in dataclasses.fields(value)}
         fields["protocol"] = dataclasses.asdict(value.protocol)
@@ -89,6 +99,25 @@ class _Result(types.SimpleNamespace):
     functions read fields only, and a test draws every figure both ways and compares the files."""
 
 
+_FIT_FIELDS = ("frequency", "success", "status", "message", "rmse_deg", "time", "measured", "fitted", "names")
+
+
+class _Gains:
+    """A step's gains as a worker's fit figure reads them: ``to_vector()``."""
+
+    def __init__(self, vector: np.ndarray) -> None:
+        self._vector = vector
+
+    def to_vector(self) -> np.ndarray:
+        return self._vector
+
+
+class _Fit(types.SimpleNamespace):
+    """A [`FitResult`][dipfit.fitting.api.FitResult]'s fields as [`fit_figure`][dipfit.plots.fit_figure]
+    reads them (``_FIT_FIELDS``, ``flags``, and ``gains`` with its ``to_vector``); a test draws the
+    figure both ways and compares the files."""
+
+
 def _decode(value, arrays: list[np.ndarray]):
     if not isinstance(value, dict):
         return value
@@ -98,6 +127,10 @@ def _decode(value, arrays: list[np.ndarray]):
         return tuple(_decode(v, arrays) for v in value["$tuple"])
     if "$dict" in value:
         return {k: _decode(v, arrays) for k, v in value["$dict"].items()}
+    if "$fit" in value:
+        fields = _decode(value["$fit"], arrays)
+        fields["gains"] = None if fields["gains"] is None else _Gains(fields["gains"])
+        return _Fit(**fields)
     from dipfit.protocols import Protocol
 
     fields = _decode(value["$result"], arrays)
@@ -230,23 +263,31 @@ def _worker(jobs_fd: int) -> dict:
 
     get_font(findfont(FontProperties()))
 
-    drawing, outcome, caught = [], {"ok": True}, []
+    drawing, finished, outcome, caught = [], [], {"ok": True}, []
     while (message := _read_message(jobs_fd)) is not None:
         header, arrays = message
         args = _decode(header["args"], arrays)
         options = _decode(header["options"], arrays)
+        while len(drawing) - len(finished) >= _DRAWING_AT_ONCE:  # one process a core at most
+            finished.append(_finish(*drawing[len(finished)]))
         try:
             drawing.append(_fork(lambda h=header, a=args, o=options: _draw(h["path"], h["figure"], a, o)))
         except OSError:  # no process to fork: the worker draws it (a failure propagates as any other)
             _draw(header["path"], header["figure"], args, options)
-    for pid, fd in drawing:
-        status = _read_status(fd) or {"ok": False, "type": "RuntimeError", "traceback": "a drawing process died"}
-        os.close(fd)
-        os.waitpid(pid, 0)
+    finished += [_finish(pid, fd) for pid, fd in drawing[len(finished):]]
+    for status in finished:
         caught += status.pop("warnings", [])
         if not status["ok"] and outcome["ok"]:
             outcome = status
     return {**outcome, "warnings": caught}
+
+
+def _finish(pid: int, fd: int) -> dict:
+    """The status of a drawing process, once it has exited (reaped)."""
+    status = _read_status(fd) or {"ok": False, "type": "RuntimeError", "traceback": "a drawing process died"}
+    os.close(fd)
+    os.waitpid(pid, 0)
+    return status
 
 
 def _category(name: str) -> type[Warning]:
@@ -330,8 +371,8 @@ class Figures:
         figure : str
             The name of a figure function of [`dipfit.plots`][dipfit.plots].
         *args, **options
-            Its arguments: SimulationResults, mappings of column arrays, arrays, numbers,
-            strings, None, tuples.
+            Its arguments: SimulationResults, FitResults, mappings of column arrays, arrays,
+            numbers, strings, None, tuples.
         """
         self._names.append(Path(path).name)
         if not self.parallel:

@@ -281,14 +281,19 @@ def run_fit(trial: Trial, out: str | Path, *, saturation: bool = True, frequenci
 
 
 def _write_fit(table, out: Path):
-    from dipfit.plots import fit_figure, gains_figure, save
+    """gains.csv, correlations.csv, the figures and summary.json of a fit. The step figures are
+    drawn by forked processes ([`dipfit._drawing`][dipfit._drawing], where it is safe) while this
+    process writes the tables and draws the gains: 13 figures of the 12-step trial took 8 s one
+    after the other."""
+    from dipfit.plots import gains_figure, save
 
-    frame = table.to_dataframe()
-    write_table(frame, out / "gains.csv")
-    write_table(table.correlations(), out / "correlations.csv")
-    for result in table.results:
-        save(fit_figure(result), out / f"fit_{result.frequency:.2f}hz.png")
-    save(gains_figure(frame, bounds=table.bounds), out / "gains.png")
+    with Figures(parallel=True) as figures:
+        for result in table.results:
+            figures.draw(out / f"fit_{result.frequency:.2f}hz.png", "fit_figure", result)
+        frame = table.to_dataframe()
+        write_table(frame, out / "gains.csv")
+        write_table(table.correlations(), out / "correlations.csv")
+        save(gains_figure(frame, bounds=table.bounds), out / "gains.png")
     (out / "summary.json").write_text(json.dumps(_fit_summary(table), indent=2, allow_nan=False) + "\n")
     return table
 

@@ -40,6 +40,7 @@ import casadi as ca
 import numpy as np
 import pandas as pd
 
+from dipfit._forking import fork_map
 from dipfit._interrupt import watching
 from dipfit._names import PASSIVE
 from dipfit.controller import GAIN_NAMES, ClosedLoop, Gains, GivenShare, Takeover
@@ -720,8 +721,25 @@ def _profile_checked(loop: ClosedLoop, step: Step, result: FitResult, *, x0_free
     MAX_RELATIVE_SE, become "not_identifiable". ``extra`` gets ``profile_widening`` (n_params,),
     ``profile_ratio`` (n_params, 4) (NaN for parameters not probed) and ``quadratic_se``
     (n_params,), the standard errors before the check."""
+    outcome = _profile_outcome(loop, step, result, x0_free=x0_free)
+    return result if outcome is None else replace(result, **outcome)
+
+
+def _profile_checked_all(loop: ClosedLoop, steps: list[Step], results: list[FitResult],
+                         x0_free: list[bool]) -> list[FitResult]:
+    """[`_profile_checked`][dipfit.fitting.api._profile_checked] of every step, in forked processes
+    (one a core, [`dipfit._forking`][dipfit._forking]): the steps' checks are independent, and
+    take about a fifth of a whole-trial fit one after the other (measured: 6.6 of 30 s)."""
+    outcomes = fork_map(lambda job: _profile_outcome(loop, *job),
+                        [(step, r, free) for step, r, free in zip(steps, results, x0_free, strict=True)])
+    return [r if outcome is None else replace(r, **outcome) for r, outcome in zip(results, outcomes, strict=True)]
+
+
+def _profile_outcome(loop: ClosedLoop, step: Step, result: FitResult, x0_free: bool) -> dict | None:
+    """What the profile check changes in ``result`` (``se``, ``flags``, ``extra``), or None for a
+    step it does not check (failed, without its nodes, or checked already)."""
     if not result.success or result.extra.get("nodes") is None or "profile_widening" in result.extra:
-        return result
+        return None
     p_ref = parameter_reference(loop)
     names = loop.parameter_names
     schedule = result.extra.get("schedule")
@@ -758,9 +776,9 @@ def _profile_checked(loop: ClosedLoop, step: Step, result: FitResult, *, x0_free
             se_out[j] *= widening[c]
             if nonlinear[c] or not se_out[j] <= MAX_RELATIVE_SE * abs(estimate[j]):
                 flags[names[j]] = "not_identifiable"
-    return replace(result, se=se_out, flags=flags,
-                   extra={**result.extra, "profile_widening": widening_out, "profile_ratio": ratio_out,
-                          "quadratic_se": result.se.copy()})
+    return {"se": se_out, "flags": flags,
+            "extra": {**result.extra, "profile_widening": widening_out, "profile_ratio": ratio_out,
+                      "quadratic_se": result.se.copy()}}
 
 
 def _agreeing(best: np.ndarray, candidates: list[np.ndarray], se_scaled: np.ndarray) -> int:
@@ -1147,7 +1165,7 @@ def fit(trial, *, steps=None, saturation: bool = True, strategy="takeover", mode
             if progress is not None:
                 progress(len(step_list), len(step_list), why)
         aic, bic = _trial_criteria(results)
-        checked = [_profile_checked(loop, step, r, x0_free=True) for step, r in zip(step_list, results, strict=True)]
+        checked = _profile_checked_all(loop, step_list, results, [True] * len(results))
         return GainTable(checked, mode="per-step", schedule=schedule, aic=aic, bic=bic,
                          seconds=time.perf_counter() - started, bounds=bounds, notes=notes, passive=loop.passive_name)
 
@@ -1194,8 +1212,8 @@ def fit(trial, *, steps=None, saturation: bool = True, strategy="takeover", mode
     n_obs = sum(r.measured.size for r in whole_results)
     k_free = len(problem.shared) + len(problem.layout.own) * problem.n_steps + nlp.NX
     aic, bic = information_criteria(rss, n_obs, k_free)
-    whole_results = [_profile_checked(loop, step, r, x0_free=k == 0)
-                     for k, (step, r) in enumerate(zip(record.steps, whole_results, strict=True))]
+    whole_results = _profile_checked_all(loop, record.steps, whole_results,
+                                         [k == 0 for k in range(len(whole_results))])
     return GainTable(whole_results, mode="whole-trial", schedule=schedule, aic=aic, bic=bic,
                      seconds=time.perf_counter() - started, bounds=bounds, notes=notes, passive=loop.passive_name)
 
