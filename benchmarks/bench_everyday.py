@@ -1,9 +1,10 @@
 """Benchmark of the everyday commands, whole process, warm cache (issue 13's targets).
 
 Each command runs as a subprocess, ``--repeats`` times after one warm-up run (which fills the
-compile cache); the median wall time is printed with its ratio to the baseline measured in the
-same run: a bare interpreter that imports numpy (``python -c "import numpy"``), the floor of any
-Python command line here.
+compile cache and Python's bytecode cache: ``PYTHONDONTWRITEBYTECODE`` is removed from the
+commands' environment, as in a user's shell); the median wall time is printed with its ratio to
+the baseline measured in the same run: a bare interpreter that imports numpy
+(``python -c "import numpy"``), the floor of any Python command line here.
 
 1. ``dipfit --help``: target at most 0.3 s.
 2. ``dipfit simulate --out DIR`` (the paper's stepped protocol, 436 s of motion, both figures):
@@ -26,15 +27,21 @@ import tempfile
 import time
 from pathlib import Path
 
+#: The commands run as a user's shell runs them: Python caches the modules' bytecode (a sandbox or CI
+#: that sets PYTHONDONTWRITEBYTECODE recompiles every module edited since its cache on each run,
+#: 0.1-0.2 s of a one-second command). The warm-up run writes the cache.
+ENVIRONMENT = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
 
-def timed_run(args: list[str], repeats: int, cwd: Path, clean: Path | None = None) -> float:
+
+def timed_run(args: list[str], repeats: int, cwd: Path, clean: Path | None = None, env=None) -> float:
     """Median wall time [s] of ``repeats`` runs of ``args`` (after one warm-up run)."""
     times = []
     for k in range(repeats + 1):
         if clean is not None:
             shutil.rmtree(clean, ignore_errors=True)
         start = time.perf_counter()
-        result = subprocess.run(args, cwd=cwd, capture_output=True, text=True)
+        result = subprocess.run(args, cwd=cwd, capture_output=True, text=True,
+                                env=ENVIRONMENT if env is None else env)
         elapsed = time.perf_counter() - start
         if result.returncode != 0:
             raise SystemExit(f"{' '.join(args)} failed: {result.stderr.strip()}")
@@ -64,6 +71,10 @@ def main() -> None:
             verdict = "meets" if seconds <= target else "MISSES"
             print(f"{k}. {name}: {seconds:.2f} s, {seconds / floor:.1f} x the baseline; target <= {target:g} s "
                   f"({verdict})")
+            if name == "dipfit simulate" and "PYTHONDONTWRITEBYTECODE" in os.environ:
+                uncached = timed_run(command, repeats, work, clean=out, env=dict(os.environ))
+                print(f"   the same with this environment's PYTHONDONTWRITEBYTECODE: {uncached:.2f} s "
+                      "(the edited modules compiled on every run)")
 
 
 if __name__ == "__main__":

@@ -608,7 +608,7 @@ def interval_blocks(loop: ClosedLoop, dt: float, p_ref: tuple[float, ...], state
     """
     _, jphi = blocks(loop, dt, p_ref)
     nx, m = loop.n_states, states.shape[1] - 1
-    _, jac_blocks = jphi.map(m)(states[:, :-1], inputs.T, s_per_interval)
+    _, jac_blocks = jphi.map(m, "thread", THREADS)(states[:, :-1], inputs.T, s_per_interval)
     return np.array(jac_blocks).reshape(nx, m, block_width(loop)).transpose(1, 0, 2)
 
 
