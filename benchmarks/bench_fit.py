@@ -11,7 +11,9 @@ Printed, nothing asserted; medians where repeated:
    saturated fit at most 5 times the unsaturated one.
 3. **Whole-trial fit without the saturation** of a 43,600-sample twin of the stepped protocol
    (the paper's subject, saturation off, known gains, 0.1 deg noise): ``fit(mode="whole-trial")``
-   end to end, and its whole-trial NLP alone. Target: at most 15 s.
+   end to end, and its whole-trial NLP alone. Target: at most 15 s. Then that NLP's twelve profile
+   checks one after the other against forked (``dipfit._forking``), and its twelve step figures
+   drawn in this process against the figure workers (``dipfit._drawing``), with their ratios.
 4. ``--baseline``: one 0.4 Hz step of the same twin fitted by scipy's ``least_squares`` over a
    ``solve_ivp`` single shooting (RK45, rtol 1e-8) of the same loop, 12 unknowns, the same start,
    against dipfit's per-step fit: both times, their ratio and the parameter differences (minutes).
@@ -131,18 +133,38 @@ def main() -> None:
         t_whole, table = timed(lambda: fit(twin, saturation=False, mode="whole-trial"))
         ok = sum(r.success for r in table.results)
         start = np.array([r.extra["per_step"].gains.to_vector() for r in table.results])
+        from dipfit._drawing import Figures
+        from dipfit._forking import processes
         from dipfit.fitting import Record
-        from dipfit.fitting.api import _fitted_nodes, _fitting_loop, fit_records
+        from dipfit.fitting.api import _fitted_nodes, _fitting_loop, _profile_checked, _profile_checked_all, fit_records
 
         steps = twin.fit_steps()
         loop = _fitting_loop(twin.body, saturation=False, strategy="takeover", bos="functional",
                              options=FitOptions())
         seeds = np.hstack([_fitted_nodes(r.extra["per_step"], s) for r, s in zip(table.results, steps, strict=True)])
-        t_nlp, (_, _, solved) = timed(lambda: fit_records(loop, [Record.of_steps(steps)], starts=[start],
-                                                          nodes=[seeds]))
+        t_nlp, (unchecked, _, solved) = timed(lambda: fit_records(loop, [Record.of_steps(steps)], starts=[start],
+                                                                  nodes=[seeds]))
         print(f"3. whole-trial fit without the saturation, {sum(s.n for s in steps)} samples: {t_whole:.1f} s end to "
               f"end ({ok}/12 steps), its whole-trial NLP alone {t_nlp:.1f} s ({solved.iterations} iterations); "
               f"target <= 15 s")
+        free = [k == 0 for k in range(len(steps))]
+        t_serial, serial = timed(lambda: [_profile_checked(loop, s, r, x0_free=f)
+                                          for s, r, f in zip(steps, unchecked, free, strict=True)])
+        t_forked, forked = timed(lambda: _profile_checked_all(loop, steps, unchecked, free))
+        same = all(np.array_equal(a.se, b.se) and a.flags == b.flags for a, b in zip(serial, forked, strict=True))
+        print(f"   its profile checks (12 steps): one after the other {t_serial:.1f} s, forked "
+              f"(dipfit._forking, {processes()} processes) {t_forked:.1f} s, ratio {t_serial / t_forked:.2f}; "
+              f"the same answers: {same}")
+        with tempfile.TemporaryDirectory() as pictures:
+            def figures(parallel: bool) -> None:
+                with Figures(parallel=parallel) as drawing:
+                    for r in table.results:
+                        drawing.draw(Path(pictures) / f"fit_{r.frequency:.2f}hz.png", "fit_figure", r)
+
+            t_one, _ = timed(lambda: figures(False))
+            t_workers, _ = timed(lambda: figures(True))
+        print(f"   its 12 step figures: in this process {t_one:.1f} s, by the figure workers {t_workers:.1f} s, "
+              f"ratio {t_one / t_workers:.2f}")
 
         if args.baseline:
             step = twin.fit_steps([0.4])[0]

@@ -133,10 +133,13 @@ def test_gains_round_trip_and_names():
         (lambda dip: Gains(kp=(1,), kd=(1, 1), stiffness=(1, 1), damping=(1, 1)), "two numbers"),
         (lambda dip: Gains.from_vector([1, 2, 3]), "expected 8"),
         (lambda dip: ClosedLoop(dip, strategy="magic"), "unknown"),
+        (lambda dip: ClosedLoop(dip, strategy="none"), "saturation=False"),
         (lambda dip: ClosedLoop(dip, sharpness=-1.0), "positive"),
         (lambda dip: Takeover(ankle_share=2.0), r"\[0, 1\]"),
         (lambda dip: Takeover(rise_time=float("nan")), "finite"),
         (lambda dip: Takeover(decay_time=0.0), "positive"),
+        (lambda dip: Takeover(latch_share=0.0), r"\(0, 0.5\]"),  # a ramp of width 0: NaN states
+        (lambda dip: Takeover(latch_share=0.6), r"\(0, 0.5\]"),  # never fully latched (z <= 1)
         (lambda dip: ClosedLoop(dip, bos="toes"), "unknown"),
         (lambda dip: ClosedLoop(dip, bos=(0.05, 0.2)), "heel < 0 < toe"),
         (lambda dip: ClosedLoop(dip, Gains(kp=(0, 0), kd=(0, 0), stiffness=(0, 0), damping=(0, 0))), "upright"),

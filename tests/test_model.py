@@ -156,6 +156,12 @@ def test_head_jacobian_is_the_derivative_of_head_position(dip):
         np.testing.assert_allclose(dip.head_jacobian(q)[0], numeric, rtol=1e-7, atol=1e-9)
     upright = dip.head_jacobian(np.zeros(2))
     assert upright.shape == (1, 2)
+    # N samples at once: (N, 1, 2), each the single sample's Jacobian
+    qs = np.array([q for q, _, _ in zip(*random_states(7), strict=True)])
+    many = dip.head_jacobian(qs)
+    assert many.shape == (7, 1, 2)
+    for q, jac in zip(qs, many, strict=True):
+        np.testing.assert_allclose(jac, dip.head_jacobian(q), rtol=1e-14)
     np.testing.assert_allclose(upright, [[dip.body.legs.length + dip.body.trunk.length,
                                           dip.body.trunk.length]], rtol=1e-14)
 

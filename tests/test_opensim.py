@@ -158,3 +158,8 @@ def test_bad_mot_files(tmp_path):
         read_mot(tmp_path / "c.mot")
     with pytest.raises(DataError, match=r"not an OpenSim \.trc file"):
         read_trc(tmp_path / "c.mot")
+    cut = (tmp_path / "b.mot").read_text().splitlines()
+    cut[-1] = cut[-1].rsplit("\t", 1)[0]  # the last row cut short (a copy that stopped)
+    (tmp_path / "d.mot").write_text("\n".join(cut) + "\n")
+    with pytest.raises(DataError, match=rf"d\.mot: data row {len(t)} has 3 values, the header row names 4 columns"):
+        read_mot(tmp_path / "d.mot")

@@ -187,3 +187,26 @@ def test_filtering_and_resampling(tmp_path):
     assert set(slow.data.frequency_hz) == {0.2}
     with pytest.raises(DataError, match="Nyquist"):
         trial.filtered(80.0)
+
+
+def test_write_trial_round_trips_and_a_failed_write_leaves_the_trial_there_as_it_was(tmp_path, reference,
+                                                                                      monkeypatch):
+    from dipfit.io import trial as trial_module
+    from dipfit.io import write_trial
+
+    subject = {"id": "S01", "mass_kg": 70.0, "height_m": 1.75, "foot_length_m": 0.26}
+    data = reference.data.iloc[:2000]
+    path = write_trial(tmp_path / "s01.csv", data, subject=subject, sampling_rate=100.0, source="test")
+    again = read_trial(path)
+    np.testing.assert_allclose(again.data.ankle_rad, data.ankle_rad, rtol=1e-8)
+    before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
+
+    def interrupted(table, where):  # half a file, then Ctrl-C
+        with open(where, "w") as handle:
+            handle.write("time_s,target_m\n0.0,")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(trial_module, "write_table", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        write_trial(path, data.iloc[:10], subject={**subject, "id": "other"}, sampling_rate=50.0, source="x")
+    assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before

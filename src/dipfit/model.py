@@ -310,8 +310,7 @@ class DIP:
         Returns
         -------
         numpy.ndarray
-            J [m/rad], shape (1, 2) for one sample. For N samples the result currently has shape
-            (2N, 1, 1), not the (N, 1, 2) stated above: pass one sample at a time.
+            J [m/rad], shape (1, 2) for one sample, (N, 1, 2) for N.
         """
         return _call(self.head_jacobian_fn, q)[..., None, :]
 
@@ -385,4 +384,7 @@ def _call(fun: ca.Function, *args) -> np.ndarray:
             raise ValueError(f"{fun.name()}: {fun.name_in(i)} has rows of {a.shape[-1]} values, expected {w}")
         a = a.reshape(-1, w)
         columns.append(np.broadcast_to(a, (n, w)).T if a.shape[0] == 1 else a.T)
-    return np.array(fun.map(n)(*columns)).T
+    # The map lays the samples' (r x c) outputs side by side, (r, c n): one row of r c values a
+    # sample, each in the single sample's order (row-major, as ravel above).
+    r, c = fun.size1_out(0), fun.size2_out(0)
+    return np.array(fun.map(n)(*columns)).reshape(r, n, c).transpose(1, 0, 2).reshape(n, r * c)

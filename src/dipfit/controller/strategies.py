@@ -311,6 +311,11 @@ class Takeover(Strategy):
                      "gate_width"):
             if getattr(self, name) <= 0:
                 raise ControllerError(f"Takeover.{name} = {getattr(self, name)}: must be positive")
+        if not 0 < self.latch_share <= 0.5:
+            # The latch's ramp runs from latch_share to twice it, and z lies in [0, 1]: at 0 the
+            # ramp divides by zero (the loop's states became NaN), above 0.5 it never completes.
+            raise ControllerError(f"Takeover.latch_share = {self.latch_share}: must lie in (0, 0.5] "
+                                  "(the take-over latches between it and twice it, and z is at most 1)")
 
     def hidden_states(self, loop: ClosedLoop) -> tuple[HiddenState, ...]:
         """The memory z, the envelope E and the shadow loop's state.
@@ -569,5 +574,7 @@ def strategy_by_name(name: str) -> Strategy:
         For an unknown name.
     """
     if name not in STRATEGIES:
-        raise ControllerError(f"strategy = {name!r}: unknown; choose one of {', '.join(STRATEGIES)}")
+        hint = ("; the loop without the saturation is saturation=False (dipfit simulate|fit --no-saturation)"
+                if str(name).lower().replace("_", "-") in ("none", "no-saturation", "off", "nosaturation") else "")
+        raise ControllerError(f"strategy = {name!r}: unknown; choose one of {', '.join(STRATEGIES)}{hint}")
     return STRATEGIES[name]()

@@ -177,12 +177,15 @@ def _read_table(path: Path) -> tuple[dict, pd.DataFrame]:
         raise DataError(f"{path}: fewer than two rows of data after endheader")
     columns = body[0].split("\t") if "\t" in body[0] else body[0].split()
     columns = [c.strip() for c in columns]
+    rows = [line.split() for line in body[1:]]
+    for k, row in enumerate(rows):
+        if len(row) != len(columns):
+            raise DataError(f"{path}: data row {k + 1} has {len(row)} values, the header row names {len(columns)} "
+                            "columns; the file is cut short or damaged")
     try:
-        values = np.array([[float(v) for v in line.split()] for line in body[1:]])
+        values = np.array([[float(v) for v in row] for row in rows])
     except ValueError as exc:
         raise DataError(f"{path}: a data row is not numeric ({exc}); the file is damaged") from None
-    if values.ndim != 2 or values.shape[1] != len(columns):
-        raise DataError(f"{path}: rows do not have the {len(columns)} columns named in the header row")
     return header, pd.DataFrame(values, columns=columns)
 
 

@@ -7,7 +7,9 @@ from __future__ import annotations
 
 import io
 import json
+import os
 import re
+import uuid
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -615,6 +617,8 @@ def write_trial(path: str | Path, data: pd.DataFrame, *, subject: dict, sampling
 
     Only the trial columns of ``data`` are written, in the contracts' order; the data are not
     checked (read the trial back with [`read_trial`][dipfit.io.trial.read_trial] for that).
+    Both files are written under temporary names and renamed into place: a failed or
+    interrupted write leaves an existing trial at ``path`` as it was.
 
     Parameters
     ----------
@@ -641,9 +645,20 @@ def write_trial(path: str | Path, data: pd.DataFrame, *, subject: dict, sampling
     """
     path = Path(path)
     columns = [c for c in REQUIRED_COLUMNS + OPTIONAL_COLUMNS if c in data.columns]
-    write_table(data[columns], path)
     meta = {"subject": subject, "sampling_rate_hz": float(sampling_rate), "source": source}
     if body is not None:
         meta["body"] = body.to_dict()
-    path.with_suffix(".json").write_text(json.dumps(meta, indent=2) + "\n")
+    # Whole or not at all: both files are written beside their places under temporary names,
+    # then renamed, so that an interrupted or failed write leaves a trial already there as it was.
+    tag = uuid.uuid4().hex[:8]
+    staged_csv = path.with_name(f".{path.name}.{tag}.tmp")
+    staged_json = path.with_name(f".{path.with_suffix('.json').name}.{tag}.tmp")
+    try:
+        write_table(data[columns], staged_csv)
+        staged_json.write_text(json.dumps(meta, indent=2) + "\n")
+        os.replace(staged_json, path.with_suffix(".json"))
+        os.replace(staged_csv, path)
+    finally:
+        for leftover in (staged_csv, staged_json):
+            leftover.unlink(missing_ok=True)
     return path
