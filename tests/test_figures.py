@@ -172,3 +172,17 @@ def test_time_series_draws_decimated_lines_and_the_csv_keeps_every_sample(dip):
 def test_save_writes_a_png_and_closes(tmp_path, stepped_run):
     path = save(steps_figure(stepped_run.steps()), tmp_path / "steps.png")
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_importing_the_figures_leaves_matplotlibs_backend_alone(tmp_path):
+    """A notebook's or a script's backend stands (it was switched to Agg on import)."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("import matplotlib, dipfit.plots as p, dipfit as dp; "
+            "ax = dp.datasets.reference_subject().plot(); print(matplotlib.get_backend())")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path,
+                            env={**os.environ, "MPLBACKEND": "svg"})
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip().lower() == "svg"

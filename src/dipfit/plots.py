@@ -6,7 +6,9 @@ axis is labelled with its unit in brackets.
 
 Figures are made without pyplot unless pyplot is already imported (a notebook, a script that
 uses it), so that the command line does not pay for importing it (0.2-0.4 s); where it is
-imported, the figures are pyplot's and show as usual. Long time series are drawn decimated
+imported, the figures are pyplot's and show as usual. Importing this module leaves matplotlib's
+backend alone (a notebook's or a script's choice stands; a figure made here saves through Agg
+whatever the backend). Long time series are drawn decimated
 ([`decimate`][dipfit.plots.decimate]: the minimum and maximum of each bucket of samples, so
 peaks and falls stay visible); the CSV files keep every sample.
 """
@@ -18,9 +20,6 @@ import textwrap
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import matplotlib
-
-matplotlib.use("Agg", force=False)
 import numpy as np
 from matplotlib.figure import Figure
 

@@ -112,7 +112,7 @@ class Trial:
         return replace(self, data=data)
 
     def resampled(self, rate_hz: float) -> Trial:
-        """The trial at ``rate_hz`` [Hz]: signals by cubic splines, step labels by nearest sample.
+        """The trial at ``rate_hz`` [Hz]: signals by cubic splines, step labels from the original samples.
 
         Down-sampling low-passes first (at 0.4 of the new rate) so that nothing aliases.
 
