@@ -27,6 +27,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from _host import Steal
+
 #: The commands run as a user's shell runs them: Python caches the modules' bytecode (a sandbox or CI
 #: that sets PYTHONDONTWRITEBYTECODE recompiles every module edited since its cache on each run,
 #: 0.1-0.2 s of a one-second command). The warm-up run writes the cache.
@@ -78,4 +80,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with Steal() as steal:
+        main()
+    print(f"{steal} (the hypervisor's share of this machine's CPU time: other guests on its cores)")

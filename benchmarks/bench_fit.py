@@ -33,6 +33,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _host import Steal
 from scipy.integrate import solve_ivp
 from scipy.optimize import least_squares
 
@@ -181,4 +182,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with Steal() as steal:
+        main()
+    print(f"{steal} (the hypervisor's share of this machine's CPU time: other guests on its cores)")

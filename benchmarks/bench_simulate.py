@@ -26,6 +26,7 @@ import statistics
 import time
 
 import numpy as np
+from _host import Steal
 from scipy.integrate import solve_ivp
 
 import dipfit
@@ -109,4 +110,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    with Steal() as steal:
+        main()
+    print(f"{steal} (the hypervisor's share of this machine's CPU time: other guests on its cores)")
