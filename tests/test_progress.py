@@ -34,3 +34,20 @@ def test_the_command_line_draws_bars_on_terminals_only():
 
     assert isinstance(for_terminal("fit", Terminal()), bar)
     assert not isinstance(for_terminal("fit", io.StringIO()), bar)
+
+
+def test_the_commands_bar_on_a_terminal_starts_no_thread():
+    """tqdm's monitor thread would stop a fit's profile checks and figures from being forked
+    (dipfit._forking, dipfit._drawing fork only with one Python thread)."""
+    import subprocess
+    import sys
+
+    code = ("import os, pty, sys, threading\n"
+            "master, slave = pty.openpty(); sys.stderr = os.fdopen(slave, 'w')\n"
+            "from dipfit.cli import _progress\n"
+            "with _progress('fit') as report:\n"
+            "    report(1, 2, 'step 0.10 Hz: ok')\n"
+            "    print(threading.active_count(), type(report).__name__)\n")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.split()[-2:] == ["1", "bar"]
