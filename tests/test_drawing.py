@@ -113,46 +113,57 @@ def test_an_interrupted_simulate_leaves_no_files_and_no_workers(tmp_path, delay)
     assert not [p for p in tmp_path.rglob("*") if ".dipfit-staging" in p.name]
 
 
-def _fit_result(frequency: float, *, success: bool, flagged: str | None = None, rng=None):
-    """A FitResult of a made-up step (its figure reads the angles, the flags and the state)."""
-    import numpy as np
+_FIT_FIGURES = """
+import sys
+from pathlib import Path
 
-    from dipfit import Body
-    from dipfit.controller import GAIN_NAMES, Gains
-    from dipfit.fitting import FitResult
+import numpy as np
 
-    rng = rng or np.random.default_rng(0)
+from dipfit import Body
+from dipfit._drawing import Figures, can_fork
+from dipfit.controller import GAIN_NAMES, Gains
+from dipfit.fitting import FitResult
+
+
+def made_up(frequency, success, flagged=None):
+    # A FitResult of a made-up step (its figure reads the angles, the flags and the state).
+    rng = np.random.default_rng(int(100 * frequency))
     time_s = np.arange(0, 10 / frequency, 0.01)
     wave = 0.02 * np.sin(2 * np.pi * frequency * time_s)[:, None] * [1.0, -1.5]
     measured = wave + rng.normal(0, 1e-3, (time_s.size, 2))
     flags = {n: "ok" for n in GAIN_NAMES}
     if flagged:
         flags[flagged] = "at_bound"
-    gains = Gains.default_for(Body.paper_subject()) if success else None
     return FitResult(frequency=frequency, success=success,
                      status="Solve_Succeeded" if success else "Maximum_Iterations_Exceeded",
-                     message="" if success else "200 iterations", gains=gains, se=np.full(8, 10.0),
+                     message="" if success else "200 iterations",
+                     gains=Gains.default_for(Body.paper_subject()) if success else None, se=np.full(8, 10.0),
                      correlation=np.eye(8), flags=flags if success else {n: "failed" for n in GAIN_NAMES},
-                     rmse_deg=(0.06, 0.07), cost=1.0, iterations=9, seconds=0.5, time=time_s + 100.0, measured=measured,
-                     fitted=measured * 0.98)
+                     rmse_deg=(0.06, 0.07), cost=1.0, iterations=9, seconds=0.5, time=time_s + 100.0,
+                     measured=measured, fitted=measured * 0.98)
+
+
+assert can_fork()
+results = [made_up(0.25, True), made_up(0.4, True, "kp_hip"), made_up(0.55, False), made_up(0.6, True),
+           made_up(0.65, True)]
+for parallel in (True, False):
+    folder = Path(sys.argv[1]) / str(parallel)
+    folder.mkdir()
+    with Figures(parallel=parallel) as figures:
+        assert figures.parallel is parallel
+        for r in results:
+            figures.draw(folder / f"fit_{r.frequency:.2f}hz.png", "fit_figure", r)
+"""
 
 
 def test_fit_figures_drawn_by_the_workers_are_the_files_one_process_draws(tmp_path):
     """A fit's step figures (FitResults sent to the worker as the fields their figure reads): a
-    fitted step, one with a parameter at its bound and a failed one, more figures than cores."""
-    from dipfit._drawing import Figures, can_fork
-
-    assert can_fork()
-    results = [_fit_result(0.25, success=True), _fit_result(0.4, success=True, flagged="kp_hip"),
-               _fit_result(0.55, success=False), _fit_result(0.6, success=True), _fit_result(0.65, success=True)]
-    for parallel in (True, False):
-        folder = tmp_path / str(parallel)
-        folder.mkdir()
-        with Figures(parallel=parallel) as figures:
-            assert figures.parallel is parallel
-            for r in results:
-                figures.draw(folder / f"fit_{r.frequency:.2f}hz.png", "fit_figure", r)
+    fitted step, one with a parameter at its bound and a failed one, more figures than cores; in
+    a fresh process (forking needs the only Python thread, which a test session may not have)."""
+    result = subprocess.run([sys.executable, "-c", _FIT_FIGURES, str(tmp_path)], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
     names = sorted(p.name for p in (tmp_path / "False").iterdir())
-    assert len(names) == len(results)
+    assert len(names) == 5
+    assert names == sorted(p.name for p in (tmp_path / "True").iterdir())
     for name in names:
         assert (tmp_path / "True" / name).read_bytes() == (tmp_path / "False" / name).read_bytes(), name
