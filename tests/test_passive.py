@@ -222,7 +222,8 @@ def test_the_loop_carries_a_nonlinear_models_fitted_fields_as_parameters(dip):
     assert not np.allclose(by_field, other.outputs(x, r, other.parameter_vector())["tau_nominal"])
 
 
-@pytest.mark.parametrize("seed", [11, pytest.param(12, marks=pytest.mark.slow)])
+@pytest.mark.slow  # 35 s a seed: the default suite keeps the Riener-Edrich twin (7 s)
+@pytest.mark.parametrize("seed", [11, 12])
 def test_a_cubic_twin_is_fitted_with_its_passive_parameters_shared(tmp_path, seed):
     """Whole-trial fit of a cubic twin of an invented body: the shared stiffening and damping
     growth are recovered within 4 standard errors, the gains per step likewise, and the

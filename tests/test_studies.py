@@ -143,6 +143,7 @@ def test_killed_cohort_resumes_without_redoing_finished_fits(tmp_path):
     assert len(pd.read_csv(tmp_path / "out" / "cohort_gains.csv")) == 10
 
 
+@pytest.mark.slow  # 52 s of fits: the default suite keeps the study's refusals and map_tasks
 def test_quick_coupling_study_chooses_each_generating_family_and_sees_the_drift(tmp_path):
     """``dipfit study coupling --quick --jobs 2``: one twin of each family. By BIC (among the
     candidates white at the most steps) each twin's own family is chosen; the paper's linear
