@@ -283,8 +283,8 @@ def run_fit(trial: Trial, out: str | Path, *, saturation: bool = True, frequenci
 def _write_fit(table, out: Path):
     """gains.csv, correlations.csv, the figures and summary.json of a fit. The step figures are
     drawn by forked processes ([`dipfit._drawing`][dipfit._drawing], where it is safe) while this
-    process writes the tables and draws the gains: 13 figures of the 12-step trial took 8 s one
-    after the other."""
+    process writes the tables and draws the gains (benchmarks/bench_fit.py: the 12 step figures
+    4.2 s so, 5.8 s in one process)."""
     from dipfit.plots import gains_figure, save
 
     with Figures(parallel=True) as figures:

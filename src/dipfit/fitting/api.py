@@ -729,7 +729,8 @@ def _profile_checked_all(loop: ClosedLoop, steps: list[Step], results: list[FitR
                          x0_free: list[bool]) -> list[FitResult]:
     """[`_profile_checked`][dipfit.fitting.api._profile_checked] of every step, in forked processes
     (one a core, [`dipfit._forking`][dipfit._forking]): the steps' checks are independent, and
-    take about a fifth of a whole-trial fit one after the other (measured: 6.6 of 30 s)."""
+    take about a fifth of a whole-trial fit one after the other (benchmarks/bench_fit.py: 7.4 s
+    one after the other, 6.0 s forked, for the 43,600-sample trial)."""
     outcomes = fork_map(lambda job: _profile_outcome(loop, *job),
                         [(step, r, free) for step, r, free in zip(steps, results, x0_free, strict=True)])
     return [r if outcome is None else replace(r, **outcome) for r, outcome in zip(results, outcomes, strict=True)]
