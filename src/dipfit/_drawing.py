@@ -44,6 +44,8 @@ import warnings
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from dipfit import _forking
+
 if TYPE_CHECKING:
     import numpy as np
 
@@ -51,13 +53,14 @@ __all__ = ["Figures", "can_fork"]
 
 _LENGTH = struct.Struct("<Q")
 #: Drawing processes a worker runs at once: one a core (a fit's dozen figures, a cohort's more).
-_DRAWING_AT_ONCE = max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
+_DRAWING_AT_ONCE = _forking.processes()
 
 
 def can_fork() -> bool:
-    """Whether figures can be drawn in forked workers here (Linux, one Python thread, no pyplot)."""
-    return (sys.platform.startswith("linux") and hasattr(os, "fork") and threading.active_count() == 1
-            and "matplotlib.pyplot" not in sys.modules)
+    """Whether figures can be drawn in forked workers here: where work can be forked
+    ([`dipfit._forking.can_fork`][dipfit._forking.can_fork]: Linux, one Python thread) and
+    pyplot is not imported."""
+    return _forking.can_fork() and "matplotlib.pyplot" not in sys.modules
 
 
 # -- messages: JSON with the arrays as raw bytes after it ---------------------------------------
@@ -69,7 +72,8 @@ def _encode(value, arrays: list[np.ndarray]):
     if isinstance(value, np.ndarray):
         arrays.append(np.ascontiguousarray(value))
         return {"$array": len(arrays) - 1}
-    if type(value).__name__ == "FitResult" and dataclasses.is_dataclass(value):
+    fitting = sys.modules.get("dipfit.fitting.api")  # loaded wherever a FitResult exists (not by simulate)
+    if fitting is not None and isinstance(value, fitting.FitResult):
         # What fit_figure reads of a step's fit (its extra, schedule and correlations stay here).
         fields = {name: getattr(value, name) for name in _FIT_FIELDS}
         fields["gains"] = None if value.gains is None else value.gains.to_vector()
@@ -198,10 +202,8 @@ def _write_status(fd: int, status: dict) -> None:
 
 
 def _read_status(fd: int) -> dict | None:
-    parts = []
-    while part := os.read(fd, 1 << 16):
-        parts.append(part)
-    return json.loads(b"".join(parts)) if parts else None
+    data = _forking.read_to_end(fd)
+    return json.loads(data) if data else None
 
 
 def _child(work, status_fd: int) -> None:
@@ -228,11 +230,7 @@ def _fork(work) -> tuple[int, int]:
     """(pid, status fd) of a forked process running ``work``."""
     read_fd, write_fd = os.pipe()
     try:
-        with warnings.catch_warnings():
-            # Python 3.12+ warns on fork in a process with threads; the only other threads here
-            # are OpenBLAS's, which shuts them down before a fork (pthread_atfork) and restarts them.
-            warnings.simplefilter("ignore", DeprecationWarning)
-            pid = os.fork()
+        pid = _forking.fork()
     except OSError:
         os.close(read_fd)
         os.close(write_fd)

@@ -23,7 +23,7 @@ import threading
 import warnings
 from collections.abc import Callable, Sequence
 
-__all__ = ["can_fork", "fork_map", "processes"]
+__all__ = ["can_fork", "fork", "fork_map", "processes", "read_to_end"]
 
 
 def processes() -> int:
@@ -40,7 +40,33 @@ class _NoFork(Exception):
     """Not every child could be forked."""
 
 
-def _read_all(fd: int) -> bytes:
+def fork() -> int:
+    """``os.fork()``, without the warning Python 3.12+ gives in a process with threads: the only
+    other threads here are OpenBLAS's, which it stops before a fork (pthread_atfork) and restarts.
+
+    Returns
+    -------
+    int
+        0 in the child, the child's pid in the parent.
+    """
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        return os.fork()
+
+
+def read_to_end(fd: int) -> bytes:
+    """Every byte from ``fd`` until its writers have closed it (a child's answer).
+
+    Parameters
+    ----------
+    fd : int
+        The read end of a pipe.
+
+    Returns
+    -------
+    bytes
+        What was written (empty if nothing was).
+    """
     parts = []
     while part := os.read(fd, 1 << 16):
         parts.append(part)
@@ -80,9 +106,7 @@ def fork_map(fn: Callable, items: Sequence, *, jobs: int | None = None) -> list:
             except OSError:  # no descriptors left: the plain loop
                 break
             try:
-                with warnings.catch_warnings():  # Python 3.12+ warns of forking beside OpenBLAS's threads
-                    warnings.simplefilter("ignore", DeprecationWarning)
-                    pid = os.fork()
+                pid = fork()
             except OSError:  # no process or memory to fork with: the plain loop
                 os.close(read_fd)
                 os.close(write_fd)
@@ -113,7 +137,7 @@ def fork_map(fn: Callable, items: Sequence, *, jobs: int | None = None) -> list:
             raise _NoFork
         answers = []
         for _pid, fd in children:
-            data = _read_all(fd)
+            data = read_to_end(fd)
             answers.append(pickle.loads(data) if data else ("failed", RuntimeError("a forked process died")))
     except BaseException as exc:
         for pid, _ in children:

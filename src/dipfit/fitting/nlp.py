@@ -564,8 +564,7 @@ def chain(jac_blocks: np.ndarray, interval_step: np.ndarray, n_steps: int, rows=
     m, nx = jac_blocks.shape[0], jac_blocks.shape[1]
     off = nx if with_x0 else 0
     n_e = 0 if extra is None else extra.shape[2]
-    npar = n_params
-    width = off + npar * n_steps + n_e
+    width = off + n_params * n_steps + n_e
     sens = np.zeros((nx, width))
     if with_x0:
         sens[:, :nx] = np.eye(nx)
@@ -574,7 +573,7 @@ def chain(jac_blocks: np.ndarray, interval_step: np.ndarray, n_steps: int, rows=
     for i in range(m):  # small NumPy products: about 20 ms per 1,000 samples and step
         k = interval_step[i]
         sens = jac_blocks[i, :, :nx] @ sens
-        sens[:, off + npar * k : off + npar * (k + 1)] += jac_blocks[i, :, nx : nx + npar]
+        sens[:, off + n_params * k : off + n_params * (k + 1)] += jac_blocks[i, :, nx : nx + n_params]
         if n_e:
             sens[:, width - n_e :] += extra[i]
         out[i + 1] = sens[rows]
