@@ -79,7 +79,9 @@ def small_trial():
         (lambda d, m: (d, {k: v for k, v in m.items() if k != "subject"}), ["subject", "missing"]),
         (lambda d, m: (d, {**m, "subject": {**m["subject"], "mass_kg": -70}}), ["mass = -70", "kg"]),
         (lambda d, m: (d, {**m, "subject": {**m["subject"], "foot_length_m": 25}}), ["foot_length = 25"]),
-        (lambda d, m: (d.assign(hip_rad="x"), m), ["hip_rad", "number"]),
+        (lambda d, m: (d.assign(hip_rad="x"), m), ["hip_rad", "number", "holds 'x'"]),
+        (lambda d, m: (d.assign(ankle_rad=np.where(d.index == 7, np.nan, d.ankle_rad)), m),
+         ["column ankle_rad, row 9 holds nan:"]),  # the value as a user writes it, not np.float64(nan)
         (lambda d, m: (d.head(5), m), ["only 5 samples"]),
     ],
 )

@@ -365,7 +365,8 @@ def read_trial(path: str | Path) -> Trial:
             value = data[column].iloc[row]
             hint = (" (a decimal comma? write numbers with a decimal point)"
                     if isinstance(value, str) and _DECIMAL_COMMA.match(value) else "")
-            raise DataError(f"{path}: column {column}, row {row + 2} holds {value!r}{hint}: "
+            shown = repr(value) if isinstance(value, str) else str(value)  # 'abc' quoted; nan, not np.float64(nan)
+            raise DataError(f"{path}: column {column}, row {row + 2} holds {shown}{hint}: "
                             "every value must be a finite number (no NaN, no text); fill or remove the sample")
         data[column] = values
     if len(data) < 10:
