@@ -541,6 +541,37 @@ def test_sigterm_is_handled_like_ctrl_c(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+def test_sigterm_that_an_import_turns_into_an_import_error_is_still_a_termination(tmp_path, monkeypatch, capsys):
+    # Measured: SIGTERM 0.08 s into `dipfit simulate` lands inside NumPy's C-level imports, which
+    # turn the handler's exception into an ImportError ("PyCapsule_Import could not import module
+    # datetime"); the command then exited 1 with NumPy's thirty-line install advice.
+    from dipfit import cli
+
+    def run(args):
+        try:
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(10)  # the handler raises here
+        except KeyboardInterrupt:
+            raise ImportError('PyCapsule_Import could not import module "datetime"') from None
+        raise AssertionError("the SIGTERM handler did not run")
+
+    monkeypatch.setattr(cli, "_simulate_command", run)
+    assert cli.main(["simulate", "--out", str(tmp_path / "o")]) == 143
+    assert capsys.readouterr().err.strip() == f"dipfit simulate: terminated; nothing was written to {tmp_path / 'o'}"
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # given back
+
+
+def test_an_import_error_without_a_signal_is_not_called_a_termination(monkeypatch):
+    from dipfit import cli
+
+    def run(args):
+        raise ImportError("no module named something")
+
+    monkeypatch.setattr(cli, "_simulate_command", run)
+    with pytest.raises(ImportError, match="something"):
+        cli.main(["simulate", "--out", "o"])
+
+
 def test_a_move_that_fails_half_way_is_one_line_and_the_next_run_finishes_it(tmp_path, monkeypatch):
     import errno
 

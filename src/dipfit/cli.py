@@ -534,7 +534,14 @@ def _os_error_line(exc: OSError) -> str:
     return f"{where}{what}{'; ' + hint if hint else ''}"
 
 
+#: Set when the command line's SIGTERM handler ran: an import that the signal interrupted may turn
+#: the Terminated it raised into an ImportError (NumPy's, when the signal lands inside its C
+#: extension's own imports), which is then still a termination.
+_terminated = []
+
+
 def _raise_terminated(signum, frame):
+    _terminated.append(signum)
     raise Terminated
 
 
@@ -561,8 +568,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     previous = None
     if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
         previous = signal.signal(signal.SIGTERM, _raise_terminated)
+    _terminated.clear()
     try:
-        return args.run(args)
+        try:
+            return args.run(args)
+        except Exception:
+            if _terminated:  # the signal's exception, replaced on its way out (an interrupted import)
+                raise Terminated from None
+            raise
     except KeyboardInterrupt as exc:
         terminated = isinstance(exc, Terminated)
         kept = ""
