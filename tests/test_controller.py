@@ -142,12 +142,43 @@ def test_gains_round_trip_and_names():
         (lambda dip: Takeover(latch_share=0.6), r"\(0, 0.5\]"),  # never fully latched (z <= 1)
         (lambda dip: ClosedLoop(dip, bos="toes"), "unknown"),
         (lambda dip: ClosedLoop(dip, bos=(0.05, 0.2)), "heel < 0 < toe"),
+        (lambda dip: ClosedLoop(dip, bos=(-0.5, 0.9)), "beyond the foot"),  # the CoP cannot leave the foot
+        (lambda dip: ClosedLoop(dip, bos=(dip.body.foot.heel, dip.body.foot.toe + 0.01)), "beyond the foot"),
         (lambda dip: ClosedLoop(dip, Gains(kp=(0, 0), kd=(0, 0), stiffness=(0, 0), damping=(0, 0))), "upright"),
     ],
 )
 def test_bad_controller_options_are_refused(dip, make, words):
     with pytest.raises(ControllerError, match=words):
         make(dip)
+
+
+def test_the_foot_itself_is_a_valid_explicit_base_of_support(dip):
+    foot = dip.body.foot
+    assert ClosedLoop(dip, bos=(foot.heel, foot.toe)).bos == (foot.heel, foot.toe)
+    assert ClosedLoop(dip, bos=(foot.heel / 2, foot.toe / 2)).bos == (foot.heel / 2, foot.toe / 2)
+
+
+def test_gains_that_cannot_stand_are_refused_with_the_joint_and_condition_that_fail(dip):
+    # Each message follows from the body alone: m g h of everything above the ankle, m g c of the
+    # trunk about the hip (gains.body_units), computed here from the segments.
+    body, g = dip.body, dip.gravity
+    mgc = body.trunk.mass * g * body.trunk.com
+    default = Gains.default_for(body)
+    weak_hip = Gains(kp=(default.kp[0], 0.5 * mgc), kd=default.kd, stiffness=(default.stiffness[0], 0.0),
+                     damping=default.damping)
+    with pytest.raises(ControllerError) as refused:
+        ClosedLoop(dip, weak_hip)
+    message = str(refused.value)
+    assert f"at the hip kp + stiffness = {0.5 * mgc:.4g} N m/rad must exceed the trunk's m g c = {mgc:.0f}" in message
+    assert "ankle" not in message.split("):", 1)[1]  # the ankle holds: not named as a cause
+    undamped = Gains(kp=default.kp, kd=(0, 0), stiffness=default.stiffness, damping=(0, 0))
+    with pytest.raises(ControllerError, match=r"the ankle has no damping .*the hip has no damping"):
+        ClosedLoop(dip, undamped)
+    # Both joints pass their own conditions, so the message must not blame one of them.
+    coupled = Gains(kp=(1e9, default.kp[1]), kd=(1e9, default.kd[1]), stiffness=default.stiffness,
+                    damping=default.damping)
+    with pytest.raises(ControllerError, match="gains together are unstable"):
+        ClosedLoop(dip, coupled)
 
 
 def test_virtual_machine_fallback_gives_the_compiled_result(dip, monkeypatch):

@@ -180,3 +180,12 @@ def test_wrong_input_shapes_are_refused(dip):
         dip.forward_dynamics(np.zeros((3, 2)), np.zeros((4, 2)), np.zeros(2))
     with pytest.raises(TypeError, match=r"dipfit\.Body"):
         DIP({"mass": 75})
+
+
+@pytest.mark.parametrize("gravity", [-9.81, 0.0, float("nan"), float("inf"), "down"])
+def test_gravity_must_be_a_positive_magnitude(body, gravity):
+    from dipfit.errors import BodyError
+
+    with pytest.raises(BodyError, match="positive number"):
+        DIP(body, gravity=gravity)
+    assert DIP(body, gravity=1.62).gravity == 1.62  # the Moon: another planet is a valid question

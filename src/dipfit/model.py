@@ -36,6 +36,7 @@ import casadi as ca
 import numpy as np
 
 from dipfit.anthropometrics import Body
+from dipfit.errors import BodyError
 
 __all__ = ["DIP", "GRAVITY", "STATE_NAMES", "Linearization"]
 
@@ -100,13 +101,22 @@ class DIP:
     ------
     TypeError
         When ``body`` is not a [`Body`][dipfit.anthropometrics.Body].
+    BodyError
+        When ``gravity`` is not a positive number (it acts downwards; its sign is not a
+        convention to choose).
     """
 
     def __init__(self, body: Body, *, gravity: float = GRAVITY) -> None:
         if not isinstance(body, Body):
             raise TypeError(f"DIP needs a dipfit.Body, got {type(body).__name__}")
+        try:
+            gravity = float(gravity)
+        except (TypeError, ValueError):
+            gravity = float("nan")
+        if not (np.isfinite(gravity) and gravity > 0):
+            raise BodyError(f"gravity = {gravity} m/s^2: give its magnitude, a positive number (9.81 on Earth)")
         self.body = body
-        self.gravity = float(gravity)
+        self.gravity = gravity
         self._build()
 
     def __repr__(self) -> str:

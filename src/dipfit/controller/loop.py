@@ -546,13 +546,33 @@ class ClosedLoop:
         gains = gains or self.gains
         rate = self.upright_growth_rate(gains)
         if not np.isfinite(rate) or rate >= 0:
-            mgh = self.dip.body.moving_mass * self.dip.gravity * self.dip.body.upright_com_height
+            body, g = self.dip.body, self.dip.gravity
+            # The conditions a stable upright posture needs at each joint on its own, named where
+            # they fail: the stiffness must outweigh the gravity stiffness of what the joint
+            # carries (the whole body at the ankle, m g h; the trunk at the hip, m g c) and some
+            # damping must act. Where each holds, the gains together are unstable.
+            carried = {"ankle": ("m g h", body.moving_mass * g * body.upright_com_height),
+                       "hip": ("the trunk's m g c", body.trunk.mass * g * body.trunk.com)}
+            reasons = []
+            for j, joint in enumerate(("ankle", "hip")):
+                label, weight = carried[joint]
+                stiffness = gains.kp[j] + gains.stiffness[j]
+                if not stiffness > weight:
+                    reasons.append(f"at the {joint} kp + stiffness = {stiffness:.4g} N m/rad must exceed "
+                                   f"{label} = {weight:.0f} N m/rad")
+                if not gains.kd[j] + gains.damping[j] > 0:
+                    reasons.append(f"the {joint} has no damping (kd + damping = 0)")
+            if not reasons:
+                reasons.append("each joint's stiffness outweighs gravity and is damped, but "
+                               + ("the passive joints' curves and the gains" if not self.passive.linear else
+                                  "the gains together") + " are unstable through the controller's coupling")
             raise ControllerError(
-                f"gains kp = {gains.kp}, stiffness = {gains.stiffness} N m/rad"
+                f"gains kp = ({gains.kp[0]:.4g}, {gains.kp[1]:.4g}), kd = ({gains.kd[0]:.4g}, {gains.kd[1]:.4g}), "
+                f"stiffness = ({gains.stiffness[0]:.4g}, {gains.stiffness[1]:.4g}), damping = "
+                f"({gains.damping[0]:.4g}, {gains.damping[1]:.4g})"
                 + ("" if self.passive.linear else f" with the {self.passive_name} passive joints")
-                + " cannot hold the body upright "
-                f"(the upright posture is unstable: growth rate {rate:.3g} 1/s); kp and stiffness at the ankle "
-                f"must outweigh gravity, m g h = {mgh:.0f} N m/rad: start from Gains.default_for(body)")
+                + f" cannot hold the body upright (growth rate {rate:.3g} 1/s): {'; '.join(reasons)}; "
+                "start from Gains.default_for(body)")
 
     def equilibrium(self, target_centre: float, gains: Gains | None = None) -> np.ndarray:
         """The still posture q [rad] the loop holds with the target at rest at ``target_centre``.
@@ -730,4 +750,12 @@ def _base_of_support(dip: DIP, bos) -> tuple[str, tuple[float, float]]:
         raise ControllerError(f"bos = {bos!r}: give a name or two numbers (heel, toe) in m") from None
     if not (np.isfinite(heel) and np.isfinite(toe) and heel < 0 < toe):
         raise ControllerError(f"bos = ({heel}, {toe}) m: need heel < 0 < toe, metres from the ankle")
+    slack = 1e-9  # metres: a base of support given as the foot's own edges, round-off included
+    if heel < foot.heel - slack or toe > foot.toe + slack:
+        # The CoP cannot leave the foot: limits beyond it let the saturation hold a CoP the
+        # ground cannot give (measured: bos=(-0.5, 0.9) put the CoP 0.41 m ahead of the ankle,
+        # 0.26 m past the toe, and the run reported success and the CoP inside its BoS).
+        raise ControllerError(f"bos = ({heel}, {toe}) m lies beyond the foot (heel {foot.heel:.4g} m, toe "
+                              f"{foot.toe:.4g} m from the ankle): the CoP cannot leave the foot; give limits "
+                              "within it, or bos='foot'")
     return "explicit", (heel, toe)
