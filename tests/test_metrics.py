@@ -1,6 +1,7 @@
 """Metrics on signals whose answers are known analytically."""
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from dipfit.metrics import moving_phase, relative_phase, step_metrics, transition_frequency
@@ -57,3 +58,30 @@ def test_moving_phase_tracks_a_phase_that_switches():
     window = moving_phase(t, ankle, hip, freq, window_s=10.0, step_s=1.0)
     assert window.phase_deg.iloc[10] < 10 and window.phase_deg.iloc[-10] > 170
     assert transition_frequency(window.frequency_hz, window.phase_deg) == pytest.approx(0.5, abs=0.01)
+
+
+def test_a_fall_does_not_reach_back_into_the_steps_before_it(dip):
+    # A run that diverges in its last step: the steps before the fall must read as the same run
+    # without that step (the Hilbert phase is taken over the whole record, so the fall's samples,
+    # thousands of degrees, would otherwise shift every earlier step's phase).
+    from dataclasses import replace
+
+    from dipfit.controller import ClosedLoop
+    from dipfit.simulation import simulate
+
+    protocol = stepped(frequencies=(0.2, 0.3, 0.4), periods=4)
+    run = simulate(ClosedLoop(dip), protocol)
+    last = np.flatnonzero(run.step == run.step[-1])
+    fall = last[len(last) // 2]  # the body "falls" half-way through the last step
+    q = run.q[: fall + 1].copy()
+    q[-1] = np.radians([3959.8, -12826.5])  # as a diverged RK4 run's last sample
+    fallen = replace(run, **{name: getattr(run, name)[: fall + 1] for name in
+                             ("time", "target", "head", "dq", "tau", "cop", "frequency", "step", "phase")}, q=q)
+    assert fallen.fell
+    done = last[0]
+    upright = replace(run, **{name: getattr(run, name)[:done] for name in
+                              ("time", "target", "head", "q", "dq", "tau", "cop", "frequency", "step", "phase")})
+    got, expected = fallen.steps(), upright.steps()
+    assert list(got.frequency_hz) == [0.2, 0.3]  # the step of the fall is left out
+    pd.testing.assert_frame_equal(got.reset_index(drop=True), expected.reset_index(drop=True))
+    assert got.relative_phase_deg.abs().max() < 30  # the run is in phase there

@@ -68,11 +68,17 @@ def simulation_steps(result: SimulationResult) -> pd.DataFrame:
 def _simulation_step_columns(result: SimulationResult, *, phi=None) -> dict[str, np.ndarray]:
     """[`simulation_steps`][dipfit.analysis.simulation_steps] as a dict of ``STEP_COLUMNS`` arrays
     (no pandas); ``phi`` the run's |relative phase| [deg] where the caller has it already."""
-    steps = _step_columns(result.time, result.q[:, 0], result.q[:, 1], result.step, result.phase,
-                          ankle_torque=result.tau[:, 0], hip_torque=result.tau[:, 1], cop=result.cop, phi=phi)
+    kept = slice(None)
     if result.fell:
-        kept = steps["frequency_hz"] != result.step[-1]
-        steps = {name: column[kept] for name, column in steps.items()}
+        # Only the steps completed before the fall are analysed: the samples of the fall (a
+        # diverged run's last one reached 1e4 deg) would enter every earlier step's Hilbert phase
+        # through the record's mean and the transform's long tails (measured: 88 deg reported at
+        # 0.10 Hz for a run whose angles there were in phase).
+        before = np.flatnonzero(result.step != result.step[-1])
+        kept, phi = slice(0, int(before[-1]) + 1 if before.size else 0), None
+    steps = _step_columns(result.time[kept], result.q[kept, 0], result.q[kept, 1], result.step[kept],
+                          result.phase[kept], ankle_torque=result.tau[kept, 0], hip_torque=result.tau[kept, 1],
+                          cop=result.cop[kept], phi=phi)
     return steps
 
 
