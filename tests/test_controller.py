@@ -195,3 +195,40 @@ def test_virtual_machine_fallback_gives_the_compiled_result(dip, monkeypatch):
         simulate_module._integrator.cache_clear()
     np.testing.assert_allclose(vm_run.q, compiled_run.q, rtol=0, atol=1e-12)
     np.testing.assert_allclose(vm_run.cop, compiled_run.cop, rtol=0, atol=1e-12)
+
+
+def test_rk4_gain_is_the_series_of_exp_and_holds_real_modes_to_2_785():
+    from dipfit.simulation import rk4_gain
+
+    z = np.array([0.01, -0.02 + 0.01j, 0.005j])
+    np.testing.assert_allclose(rk4_gain(z), np.abs(np.exp(z)), rtol=1e-10)  # R(z) = e^z + O(z^5)
+    # RK4's stability interval on the negative real axis ends at -2.7853 (Hairer & Wanner, Solving
+    # Ordinary Differential Equations II, section IV.2, Fig. 2.1); on the imaginary axis at 2 sqrt 2.
+    assert rk4_gain(-2.78) < 1 < rk4_gain(-2.79)
+    assert rk4_gain(2.82j) < 1 < rk4_gain(2.84j)
+
+
+def test_a_step_too_coarse_for_the_saturated_loop_says_so_instead_of_reporting_a_fall(dip):
+    from dipfit.simulation import Simulation
+
+    loop = ClosedLoop(dip)
+    coarse = Simulation(loop, stepped(), sample_rate=50, substeps=1).run()  # h = 20 ms
+    assert not coarse.success and coarse.unstable_step is not None
+    assert coarse.message.startswith("the RK4 step h = 20 ms is unstable") and "give more substeps" in coarse.message
+    # The mode it names is one of the loop's, at a state of the run before it diverged: a decaying
+    # mode that h = 20 ms amplifies, held by the step the message gives.
+    mode = complex(coarse.message.split("mode of ")[1].split(" 1/s")[0].replace(" ", ""))
+    limit = float(coarse.message.split("up to h = ")[1].split(" ms")[0]) * 1e-3
+    from dipfit.simulation import rk4_gain
+
+    assert mode.real < 0 and rk4_gain(0.020 * mode) > 1 and abs(rk4_gain(limit * mode) - 1) < 0.01
+    # At the fit's step (one RK4 step a 100 Hz sample) the same run is stable and matches the default.
+    fine = Simulation(loop, stepped(), sample_rate=100, substeps=1).run()
+    reference = simulate(loop, stepped())
+    assert fine.success and fine.unstable_step is None
+    np.testing.assert_allclose(fine.steps().relative_phase_deg, reference.steps().relative_phase_deg, atol=0.05)
+
+
+def test_a_fall_of_the_paper_clamp_is_still_a_fall_not_a_step_artefact(loops):
+    run = simulate(loops["paper-clamp"], stepped())  # probe notes: the clamp alone cannot hold 0.4 Hz
+    assert run.fell and run.unstable_step is None and run.message.startswith("fell at t =")

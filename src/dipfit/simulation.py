@@ -33,7 +33,7 @@ from dipfit.protocols import Protocol
 if TYPE_CHECKING:
     import pandas as pd
 
-__all__ = ["FALL_ANGLE", "Simulation", "SimulationResult", "simulate"]
+__all__ = ["FALL_ANGLE", "Simulation", "SimulationResult", "rk4_gain", "simulate", "unstable_step"]
 
 #: A simulation "fell" when |theta_ankle| or |theta_hip| exceeds this [rad] (contracts: 60 deg).
 FALL_ANGLE = np.radians(60.0)
@@ -86,6 +86,10 @@ class SimulationResult:
     the default functional base of support)."""
     extra: dict = field(default_factory=dict)
     """Controller-internal signals by name (for example the hip take-over activation)."""
+    unstable_step: str | None = None
+    """Why the run's RK4 step cannot be trusted (a decaying mode of the loop that the step
+    amplifies: [`unstable_step`][dipfit.simulation.unstable_step]), or None. Such a run is not a
+    [`success`][dipfit.simulation.SimulationResult.success], whether or not it "fell"."""
 
     @property
     def fell(self) -> bool:
@@ -94,12 +98,16 @@ class SimulationResult:
 
     @property
     def success(self) -> bool:
-        """True if the run stayed upright (not [`fell`][dipfit.simulation.SimulationResult.fell])."""
-        return not self.fell
+        """True if the run stayed upright (not [`fell`][dipfit.simulation.SimulationResult.fell])
+        with a stable integration step (no ``unstable_step``)."""
+        return not self.fell and self.unstable_step is None
 
     @property
     def message(self) -> str:
-        """Why the run ended: diverged, fell (with the time [s]) or stayed upright."""
+        """Why the run ended: an unstable integration step (with the fix), diverged, fell (with the
+        time [s]) or stayed upright."""
+        if self.unstable_step is not None:
+            return f"{self.unstable_step}; give more substeps (or a higher sample_rate)"
         if not np.all(np.isfinite(self.q)):
             return "the state became non-finite: the closed loop diverged"
         if self.fell:
@@ -207,6 +215,100 @@ def rk4(f: ca.Function, x, r0, r_half, r1, p, h: float):
     return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
+def rk4_gain(z: np.ndarray) -> np.ndarray:
+    """|R(z)|, RK4's amplification of a linear mode ``dx = lambda x`` over one step, z = h lambda
+    (R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24; the step is stable for the mode where it is at most 1).
+
+    Parameters
+    ----------
+    z : array_like
+        h lambda, complex.
+
+    Returns
+    -------
+    numpy.ndarray
+        |R(z)|, the same shape.
+    """
+    z = np.asarray(z, dtype=complex)
+    return np.abs(1 + z * (1 + z / 2 * (1 + z / 3 * (1 + z / 4))))
+
+
+#: Time between two checks of the step's stability along a run [s] (0.06 s of a 0.4 s run of the
+#: stepped protocol): the fast mode that the take-over opens (the hip carrying the task with the
+#: ankle clamped) lasts while the ankle stays saturated, and on the paper's subject is met at
+#: every sample after the transition. Before a fall every sample of the last FALL_WINDOW is
+#: checked: a step that amplifies a mode brings the body down within a second of meeting it.
+STIFFNESS_STRIDE_S = 0.25
+FALL_WINDOW_S = 3.0
+
+
+@lru_cache(maxsize=16)
+def _state_jacobian(loop: ClosedLoop):
+    """d dx / d x of the closed loop, mapped over columns: (x (n_x, M), r (4, M), p) -> (n_x, n_x M)."""
+    x, r, p = ca.SX.sym("x", loop.n_states), ca.SX.sym("r", loop.ode_fn.size1_in(1)), ca.SX.sym("p", loop.n_params)
+    one = ca.Function("state_jacobian", [x, r, p], [ca.jacobian(loop.ode_fn(x, r, p), x)])
+    return one
+
+
+def unstable_step(loop: ClosedLoop, states: np.ndarray, inputs: np.ndarray, p: np.ndarray, h: float,
+                  time: np.ndarray) -> str | None:
+    """Why an RK4 step of ``h`` cannot be trusted along a run, or None.
+
+    The closed loop is linearised at the given states; a mode that decays (Re lambda < 0) but
+    that RK4 amplifies (|R(h lambda)| > 1, [`rk4_gain`][dipfit.simulation.rk4_gain]) grows
+    numerically where the body would not: the run, or a fit's discretisation, is an artefact of
+    the step. Measured on the paper's subject: with the ankle saturated, the hip carrying the task
+    adds a mode of -165 1/s, which RK4 holds up to h = 16.9 ms; at h = 20 ms the stepped run
+    "fell" at t = 320 s, at 10 ms it stayed upright and matched a 3.3 ms run to 0.01 deg.
+
+    Parameters
+    ----------
+    loop : ClosedLoop
+        The loop.
+    states : numpy.ndarray (n_x, M)
+        States to linearise at.
+    inputs : numpy.ndarray (n_inputs, M)
+        The loop's inputs at those states.
+    p : numpy.ndarray (n_params,)
+        The loop's parameters [SI].
+    h : float
+        The RK4 step [s].
+    time : numpy.ndarray (M,)
+        The states' times [s], for the message.
+
+    Returns
+    -------
+    str or None
+        A sentence naming the step, the fastest such mode at the first state where one is met,
+        its time and the largest step RK4 holds it with, or None when every decaying mode stays
+        stable.
+    """
+    finite = np.all(np.isfinite(states), axis=0) & np.all(np.isfinite(inputs), axis=0)
+    if not finite.any():
+        return None
+    states, inputs, time = states[:, finite], inputs[:, finite], np.asarray(time)[finite]
+    m, n_x = states.shape[1], states.shape[0]
+    jac = np.array(_state_jacobian(loop).map(m)(states, inputs, p)).reshape(n_x, m, n_x).transpose(1, 0, 2)
+    ok = np.all(np.isfinite(jac), axis=(1, 2))
+    if not ok.any():
+        return None
+    lam = np.linalg.eigvals(jac[ok])
+    gain = np.where(lam.real < 0, rk4_gain(h * lam), 0.0)
+    if not np.any(gain > 1.0):
+        return None
+    k = int(np.argmax(np.any(gain > 1.0, axis=1)))  # the first state where the step amplifies a mode
+    fastest = lam[k, np.argmax(np.where(gain[k] > 1.0, np.abs(lam[k]), 0.0))]
+    # The largest stable step for that mode: |R(h lambda)| = 1 by bisection on h.
+    lo, hi = 0.0, h
+    for _ in range(60):
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if rk4_gain(mid * fastest) <= 1.0 else (lo, mid)
+    mode = f"{fastest.real:.4g}" + (f" {fastest.imag:+.3g}j" if abs(fastest.imag) > 1e-9 * abs(fastest) else "")
+    return (f"the RK4 step h = {1e3 * h:.3g} ms is unstable for the loop's mode of {mode} 1/s (met at "
+            f"t = {time[ok][k]:.2f} s), which RK4 holds only up to h = {1e3 * lo:.3g} ms: the numbers are an "
+            "artefact of the step")
+
+
 @lru_cache(maxsize=16)
 def _integrator(loop: ClosedLoop, h: float, substeps: int):
     """``run(x0, stages, p) -> (states, outputs)``: ``substeps`` RK4 steps of size ``h`` per sample.
@@ -290,6 +392,7 @@ class Simulation:
         # order ca.vec of a 4 x (2 substeps + 1) matrix expects.
         rows = np.stack([*targets, np.full(t_stage.shape, self.protocol.offset)], axis=1)
         self.stages = rows.reshape(n, -1)
+        self.substeps = int(substeps)
         self.integrator = _integrator(loop, h, int(substeps))
 
     def initial_state(self, gains: Gains | None = None) -> np.ndarray:
@@ -359,6 +462,11 @@ class Simulation:
             states, samples = states[:, :n], samples[:, :n]
         time = np.arange(n) * self.dt
         protocol, loop = self.protocol, self.loop
+        every = np.arange(0, n, max(1, round(STIFFNESS_STRIDE_S / self.dt)))
+        if n < self.n:  # it fell: every sample of the seconds before
+            every = np.union1d(every, np.arange(max(0, n - round(FALL_WINDOW_S / self.dt)), n))
+        verdict = unstable_step(loop, states[:, every], self.stages[every, :4].T, loop.parameter_vector(gains),
+                                self.dt / self.substeps, time[every])
         outputs = loop.unpack_outputs(samples)
         return SimulationResult(
             time=time,
@@ -377,6 +485,7 @@ class Simulation:
             heel=loop.bos[0],
             toe=loop.bos[1],
             extra={k: v for k, v in outputs.items() if k not in ("head", "tau", "cop")},
+            unstable_step=verdict,
         )
 
 

@@ -31,7 +31,10 @@ from dipfit.model import GRAVITY
 __all__ = ["MAX_DT", "Bounds", "Record", "ShareEvent", "ShareSchedule", "Step", "estimate_schedule"]
 
 #: Longest sampling interval the fit accepts [s]: one RK4 step per sample stays accurate to
-#: h lambda = 0.35 for the fastest closed-loop pole (about 17 1/s).
+#: h lambda = 0.35 for the fastest closed-loop pole upright (about 17 1/s). With the ankle
+#: saturated the hip adds a mode of 150-230 1/s (dipfit.simulation.unstable_step, measured on
+#: three bodies), which RK4 holds only up to h = 12-19 ms: a saturated fit of a trial sampled
+#: below about 80 Hz is not yet checked for it (docs/failures.md).
 MAX_DT = 0.02
 
 
