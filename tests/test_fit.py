@@ -113,6 +113,25 @@ def test_twin_with_saturation_and_the_take_over(saturated_trial, saturated_table
         check_twin(fitted, limit=3.5)
 
 
+def test_a_saturated_step_sampled_too_coarsely_for_its_rk4_step_is_rejected_with_the_rate_it_needs(
+        saturated_trial, saturated_table):
+    # At 100 Hz no step is rejected for its step; resampled to 50 Hz (h = 20 ms, which MAX_DT
+    # allows) the anti-phase step's fitted loop has the hip's fast mode (about -150 1/s with the
+    # ankle saturated), which one RK4 step of 20 ms amplifies: the gains would describe the step.
+    from dipfit.simulation import rk4_gain
+
+    assert "Rejected_Unstable_Step" not in [r.status for r in saturated_table.results]
+    coarse = saturated_trial[0].resampled(50.0)
+    table = fit(coarse, steps=[0.55], mode="per-step")
+    (result,) = table.results
+    assert result.status == "Rejected_Unstable_Step" and not result.success and result.gains is None
+    assert np.all(np.isnan(result.se)) and set(result.flags.values()) == {"failed"}
+    rate = float(result.message.split("resample the trial to at least ")[1].split(" Hz")[0])
+    mode = complex(result.message.split("mode of ")[1].split(" 1/s")[0].replace(" ", ""))
+    assert mode.real < 0 and rk4_gain(0.02 * mode) > 1 >= rk4_gain(mode / rate)  # the rate it names holds it
+    assert result.starts == 1  # no further starts: the sampling rate, not the start, is wrong
+
+
 def test_the_profile_check_widens_only_and_flags_what_it_widens_beyond_twofold(saturated_table):
     for fitted in saturated_table.results:
         widening, ratio = fitted.extra["profile_widening"], fitted.extra["profile_ratio"]

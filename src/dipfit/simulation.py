@@ -33,7 +33,7 @@ from dipfit.protocols import Protocol
 if TYPE_CHECKING:
     import pandas as pd
 
-__all__ = ["FALL_ANGLE", "Simulation", "SimulationResult", "rk4_gain", "simulate", "unstable_step"]
+__all__ = ["FALL_ANGLE", "Simulation", "SimulationResult", "StiffMode", "rk4_gain", "simulate", "stiff_mode"]
 
 #: A simulation "fell" when |theta_ankle| or |theta_hip| exceeds this [rad] (contracts: 60 deg).
 FALL_ANGLE = np.radians(60.0)
@@ -88,7 +88,7 @@ class SimulationResult:
     """Controller-internal signals by name (for example the hip take-over activation)."""
     unstable_step: str | None = None
     """Why the run's RK4 step cannot be trusted (a decaying mode of the loop that the step
-    amplifies: [`unstable_step`][dipfit.simulation.unstable_step]), or None. Such a run is not a
+    amplifies: [`stiff_mode`][dipfit.simulation.stiff_mode]), or None. Such a run is not a
     [`success`][dipfit.simulation.SimulationResult.success], whether or not it "fell"."""
 
     @property
@@ -250,9 +250,30 @@ def _state_jacobian(loop: ClosedLoop):
     return one
 
 
-def unstable_step(loop: ClosedLoop, states: np.ndarray, inputs: np.ndarray, p: np.ndarray, h: float,
-                  time: np.ndarray) -> str | None:
-    """Why an RK4 step of ``h`` cannot be trusted along a run, or None.
+@dataclass(frozen=True)
+class StiffMode:
+    """A decaying mode of the loop that an RK4 step amplifies ([`stiff_mode`][dipfit.simulation.stiff_mode])."""
+
+    rate: complex
+    """The mode's eigenvalue lambda [1/s] (Re lambda < 0)."""
+    time: float
+    """Where it was first met [s]."""
+    step: float
+    """The RK4 step that was tried [s]."""
+    largest_step: float
+    """The largest step RK4 holds the mode with [s] (|R(h lambda)| = 1)."""
+
+    def __str__(self) -> str:
+        mode = f"{self.rate.real:.4g}" + (f" {self.rate.imag:+.3g}j" if abs(self.rate.imag) > 1e-9 * abs(self.rate)
+                                          else "")
+        return (f"the RK4 step h = {1e3 * self.step:.3g} ms is unstable for the loop's mode of {mode} 1/s (met at "
+                f"t = {self.time:.2f} s), which RK4 holds only up to h = {1e3 * self.largest_step:.3g} ms: the numbers "
+                "are an artefact of the step")
+
+
+def stiff_mode(loop: ClosedLoop, states: np.ndarray, inputs: np.ndarray, p: np.ndarray, h: float,
+               time: np.ndarray) -> StiffMode | None:
+    """The first decaying mode of the loop that an RK4 step of ``h`` amplifies along a run, or None.
 
     The closed loop is linearised at the given states; a mode that decays (Re lambda < 0) but
     that RK4 amplifies (|R(h lambda)| > 1, [`rk4_gain`][dipfit.simulation.rk4_gain]) grows
@@ -274,14 +295,13 @@ def unstable_step(loop: ClosedLoop, states: np.ndarray, inputs: np.ndarray, p: n
     h : float
         The RK4 step [s].
     time : numpy.ndarray (M,)
-        The states' times [s], for the message.
+        The states' times [s].
 
     Returns
     -------
-    str or None
-        A sentence naming the step, the fastest such mode at the first state where one is met,
-        its time and the largest step RK4 holds it with, or None when every decaying mode stays
-        stable.
+    StiffMode or None
+        The fastest such mode at the first state where one is met (its ``str`` is a sentence
+        for a message), or None when RK4 holds every decaying mode.
     """
     finite = np.all(np.isfinite(states), axis=0) & np.all(np.isfinite(inputs), axis=0)
     if not finite.any():
@@ -297,16 +317,12 @@ def unstable_step(loop: ClosedLoop, states: np.ndarray, inputs: np.ndarray, p: n
     if not np.any(gain > 1.0):
         return None
     k = int(np.argmax(np.any(gain > 1.0, axis=1)))  # the first state where the step amplifies a mode
-    fastest = lam[k, np.argmax(np.where(gain[k] > 1.0, np.abs(lam[k]), 0.0))]
-    # The largest stable step for that mode: |R(h lambda)| = 1 by bisection on h.
-    lo, hi = 0.0, h
+    fastest = complex(lam[k, np.argmax(np.where(gain[k] > 1.0, np.abs(lam[k]), 0.0))])
+    lo, hi = 0.0, h  # the largest stable step for that mode: |R(h lambda)| = 1, by bisection
     for _ in range(60):
         mid = (lo + hi) / 2
         lo, hi = (mid, hi) if rk4_gain(mid * fastest) <= 1.0 else (lo, mid)
-    mode = f"{fastest.real:.4g}" + (f" {fastest.imag:+.3g}j" if abs(fastest.imag) > 1e-9 * abs(fastest) else "")
-    return (f"the RK4 step h = {1e3 * h:.3g} ms is unstable for the loop's mode of {mode} 1/s (met at "
-            f"t = {time[ok][k]:.2f} s), which RK4 holds only up to h = {1e3 * lo:.3g} ms: the numbers are an "
-            "artefact of the step")
+    return StiffMode(rate=fastest, time=float(time[ok][k]), step=h, largest_step=lo)
 
 
 @lru_cache(maxsize=16)
@@ -465,8 +481,8 @@ class Simulation:
         every = np.arange(0, n, max(1, round(STIFFNESS_STRIDE_S / self.dt)))
         if n < self.n:  # it fell: every sample of the seconds before
             every = np.union1d(every, np.arange(max(0, n - round(FALL_WINDOW_S / self.dt)), n))
-        verdict = unstable_step(loop, states[:, every], self.stages[every, :4].T, loop.parameter_vector(gains),
-                                self.dt / self.substeps, time[every])
+        verdict = stiff_mode(loop, states[:, every], self.stages[every, :4].T, loop.parameter_vector(gains),
+                             self.dt / self.substeps, time[every])
         outputs = loop.unpack_outputs(samples)
         return SimulationResult(
             time=time,
@@ -485,7 +501,7 @@ class Simulation:
             heel=loop.bos[0],
             toe=loop.bos[1],
             extra={k: v for k, v in outputs.items() if k not in ("head", "tau", "cop")},
-            unstable_step=verdict,
+            unstable_step=None if verdict is None else str(verdict),
         )
 
 

@@ -203,7 +203,8 @@ class FitResult:
     frequency: float
     success: bool
     status: str
-    """Ipopt's return status, or Rejected_Poor_Fit / Rejected_Model_Mismatch."""
+    """Ipopt's return status, or Rejected_Poor_Fit / Rejected_Model_Mismatch /
+    Rejected_Unstable_Step."""
     message: str
     gains: Gains | None
     se: np.ndarray
@@ -596,8 +597,10 @@ def _assess(problem: _Problem, solved: _Solved, seconds: float, starts: int, agr
             colouring.append(factor)
         weights.append(per_sample)
     noise_variance = np.concatenate(weights)
-    cov, sigma2, undetermined = (covariance(jacobian, residual, ~at_bound, noise_variance=noise_variance) if finite
-                                 else (np.full((n_unknowns, n_unknowns), np.nan), np.nan, np.zeros(n_unknowns, bool)))
+    with np.errstate(over="ignore", invalid="ignore"):  # sensitivities an unstable step blew up: rejected below
+        cov, sigma2, undetermined = (covariance(jacobian, residual, ~at_bound, noise_variance=noise_variance)
+                                     if finite else (np.full((n_unknowns, n_unknowns), np.nan), np.nan,
+                                                     np.zeros(n_unknowns, bool)))
     # A parameter whose standard error grows more than BOUND_COUPLING-fold once the parameters on
     # bounds are freed is held by a bound, not by the data: it is not identifiable either.
     coupled = np.zeros(n_unknowns, bool)
@@ -641,7 +644,14 @@ def _assess(problem: _Problem, solved: _Solved, seconds: float, starts: int, agr
             aic, bic = information_criteria(rss, error.size, n_free)
             status, message = solved.status, IPOPT_STATUS.get(solved.status, solved.status)
             success = converged and finite
-            if success and explained < options.min_explained:
+            unstable = _unstable_discretisation(problem, b, nodes, sel, estimate) if success else None
+            if unstable is not None:
+                # The fit's model is one RK4 step a sample: where it amplifies a decaying mode of
+                # the fitted loop, the gains describe the step's artefact, not the body.
+                success, status = False, "Rejected_Unstable_Step"
+                message = (f"rejected: {unstable}; resample the trial to at least "
+                           f"{np.ceil(1.2 / unstable.largest_step / 10) * 10:.0f} Hz (Trial.resampled)")
+            elif success and explained < options.min_explained:
                 success, status = False, "Rejected_Poor_Fit"
                 message = (f"rejected: the fitted model explains {100 * max(explained, 0):.0f} % of the angles' "
                            f"variance (at least {100 * options.min_explained:.0f} % needed)")
@@ -670,6 +680,18 @@ def _assess(problem: _Problem, solved: _Solved, seconds: float, starts: int, agr
                 names=names, passive=dict(zip(names[8:], estimate[8:].tolist(), strict=True)) if success else {},
             ))
     return results
+
+
+def _unstable_discretisation(problem: _Problem, b: int, nodes: np.ndarray, sel: np.ndarray, estimate: np.ndarray):
+    """[`stiff_mode`][dipfit.simulation.stiff_mode] of the fitted loop along a step's fitted nodes
+    (every STIFFNESS_STRIDE_S), with the NLP's step: one RK4 step of the record's interval."""
+    from dipfit.simulation import STIFFNESS_STRIDE_S, stiff_mode
+
+    record, loop = problem.records[b], problem.loop
+    stride = max(1, round(STIFFNESS_STRIDE_S / record.dt))
+    every = sel[sel < record.n - 1][::stride]
+    inputs = problem.inputs[b][every, : loop.n_inputs].T  # the inputs at each interval's start
+    return stiff_mode(loop, nodes[:, every], inputs, estimate, record.dt, record.time[every])
 
 
 #: Sampling intervals per call of the profile check's batched runs: one compiled map of this
@@ -925,7 +947,10 @@ def _full_start(loop: ClosedLoop, start, n_steps: int) -> np.ndarray:
 def _needs_starts(result: FitResult, neighbours: list[FitResult]) -> bool:
     """A step gets further starts when it failed, ends on a bound, or disagrees with both
     converged neighbours by more than four standard errors in two or more parameters (the eight
-    gains: a passive model's fitted fields, shared in the whole trial, may rest on a bound)."""
+    gains: a passive model's fitted fields, shared in the whole trial, may rest on a bound).
+    A step whose discretisation is unstable does not: the sampling rate, not the start, is wrong."""
+    if result.status == "Rejected_Unstable_Step":
+        return False
     if not result.success or "at_bound" in [result.flags[n] for n in GAIN_NAMES]:
         return True
     good = [n for n in neighbours if n is not None and n.success]

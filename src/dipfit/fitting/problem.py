@@ -32,9 +32,9 @@ __all__ = ["MAX_DT", "Bounds", "Record", "ShareEvent", "ShareSchedule", "Step", 
 
 #: Longest sampling interval the fit accepts [s]: one RK4 step per sample stays accurate to
 #: h lambda = 0.35 for the fastest closed-loop pole upright (about 17 1/s). With the ankle
-#: saturated the hip adds a mode of 150-230 1/s (dipfit.simulation.unstable_step, measured on
-#: three bodies), which RK4 holds only up to h = 12-19 ms: a saturated fit of a trial sampled
-#: below about 80 Hz is not yet checked for it (docs/failures.md).
+#: saturated the hip adds a mode of 150-230 1/s (dipfit.simulation.stiff_mode, measured on
+#: three bodies), which RK4 holds only up to h = 12-19 ms: a step whose fitted loop one RK4 step
+#: a sample amplifies is ``Rejected_Unstable_Step`` (docs/failures.md), checked at its nodes.
 MAX_DT = 0.02
 
 
@@ -73,7 +73,7 @@ class Step:
         dt = np.diff(self.time)
         if np.any(np.abs(dt - dt.mean()) > 1e-6 * max(1.0, dt.mean())):
             raise FitError(f"step at {self.frequency} Hz: samples are not evenly spaced; resample first")
-        if dt.mean() > MAX_DT:
+        if dt.mean() > MAX_DT * (1 + 1e-9):  # a 50 Hz record's mean interval can round above 0.02 s
             raise FitError(f"step at {self.frequency} Hz is sampled at {1 / dt.mean():.3g} Hz: the fit takes one "
                            f"RK4 step per sample and needs at least {1 / MAX_DT:.0f} Hz; resample the trial")
 
