@@ -160,3 +160,16 @@ def test_upright_com_height_is_the_swaying_segments_centre_of_mass(body):
     upper = body.legs.mass * body.legs.com + body.trunk.mass * (body.legs.length + body.trunk.com)
     assert body.upright_com_height == pytest.approx(upper / (body.legs.mass + body.trunk.mass), rel=1e-14)
     assert body.moving_mass * 9.81 * body.upright_com_height == pytest.approx(722.0, abs=1.0)
+
+
+@pytest.mark.parametrize(("mass", "height"), [(250.0, 1.0), (20.0, 2.5), (120.0, 1.05)])
+def test_a_mass_and_height_no_person_has_together_are_refused(mass, height):
+    # Each within its own range; together a body-mass index outside 10-100 kg/m^2.
+    with pytest.raises(BodyError, match=rf"body-mass index of {mass / height**2:.3g} kg/m\^2"):
+        Body.from_anthropometrics(mass, height)
+
+
+@pytest.mark.parametrize(("mass", "height"), [(30.0, 1.35), (250.0, 2.5), (20.0, 1.0), (45.0, 2.1)])
+def test_thin_heavy_small_and_tall_people_are_bodies(mass, height):
+    body = Body.from_anthropometrics(mass, height)
+    assert body.mass == pytest.approx(mass, rel=1e-3)

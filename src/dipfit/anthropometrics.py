@@ -315,7 +315,8 @@ class Body:
         ------
         BodyError
             For a mass, height or foot length that is not a finite number or lies outside its
-            plausible range (the message names the unit to use), or an unknown table.
+            plausible range (the message names the unit to use), a mass and height whose
+            body-mass index lies outside 10-100 kg/m^2, or an unknown table.
         """
         mass = _finite("mass", mass, "kg")
         height = _finite("height", height, "m")
@@ -323,6 +324,15 @@ class Body:
                  "outside the plausible adult range 20-250 kg; give the mass in kilograms")
         _require(1.0 <= height <= 2.5, "height", height, "m",
                  "outside the plausible adult range 1.0-2.5 m; give the height in metres")
+        # Each in range, the two together can still describe no one: 250 kg at 1.0 m (BMI 250)
+        # or 20 kg at 2.5 m (BMI 3.2) were scaled and simulated as people. WHO's classes run from
+        # "severe thinness" below 16 to "obese class III" from 40 kg/m^2 (WHO, Obesity: preventing
+        # and managing the global epidemic, TRS 894, 2000); 10-100 spans the standing adults
+        # described at both extremes.
+        bmi = mass / height**2
+        _require(10 <= bmi <= 100, "mass", mass, "kg",
+                 f"with a height of {height} m this is a body-mass index of {bmi:.3g} kg/m^2, outside the "
+                 "10-100 kg/m^2 a standing person has; check the mass (kg) and the height (m)")
         if foot_length is None:
             foot_length = FOOT_LENGTH_FRACTION * height
         foot_length = _finite("foot_length", foot_length, "m")
