@@ -178,3 +178,25 @@ def test_unknown_file_types_are_refused(tmp_path, capsys):
     assert main(["import", str(other), "--out", str(tmp_path / "t.csv"), "--subject",
                  str(subject_file(tmp_path)), "--target", "T"]) == 2
     assert "dipfit imports .c3d, .trc, .mot, .sto" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("suffix", [".c3d", ".trc", ".mot"])
+@pytest.mark.parametrize("kind", ["folder", "fifo"])
+def test_a_folder_or_fifo_named_like_a_lab_file_is_refused_at_once(tmp_path, suffix, kind):
+    # Measured before: a folder named x.c3d made ezc3d spin at full CPU, deaf to Ctrl-C and
+    # SIGTERM; a FIFO blocked the reader for good. Run in a child so that a hang fails the test.
+    import os
+    import subprocess
+    import sys
+
+    source = tmp_path / f"x{suffix}"
+    source.mkdir() if kind == "folder" else os.mkfifo(source)
+    done = subprocess.run([sys.executable, "-m", "dipfit.cli", "import", str(source), "--out", "t.csv", "--subject",
+                           str(subject_file(tmp_path)), "--target", "TARGET"], cwd=tmp_path, capture_output=True,
+                          text=True, timeout=60)
+    assert done.returncode == 2
+    what = "a folder" if kind == "folder" else "a FIFO (named pipe)"
+    expected = "C3D file" if suffix == ".c3d" else "file from OpenSim (.trc, .mot or .sto)"
+    assert done.stderr.strip().splitlines() == [f"dipfit import: error: {source}: is {what}, not a file; give the "
+                                                f"path of a {expected}"]
+    assert not (tmp_path / "t.csv").exists()

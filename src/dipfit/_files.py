@@ -18,7 +18,7 @@ from pathlib import Path
 
 from dipfit.errors import DataError
 
-__all__ = ["decode_text", "did_you_mean", "file_kind", "read_bytes", "read_text"]
+__all__ = ["decode_text", "did_you_mean", "file_kind", "read_bytes", "read_text", "require_file"]
 
 #: The BOMs a text file may start with, longest first (UTF-32 LE starts like UTF-16 LE).
 _BOMS = (
@@ -43,6 +43,37 @@ def file_kind(mode: int) -> str:
     if stat.S_ISSOCK(mode):
         return "a socket"
     return "not a regular file"
+
+
+def require_file(path: str | Path, *, what: str = "file", error: type[Exception] = DataError) -> Path:
+    """``path`` if it names a regular file, checked with ``stat`` (which never blocks): for the
+    readers that open a file themselves (ezc3d, a line reader), where a FIFO would block them for
+    good and a folder made ezc3d spin at full CPU, deaf to Ctrl-C (measured on ``mkdir x.c3d``).
+
+    Parameters
+    ----------
+    path
+        The file.
+    what
+        What the file should be, for the message.
+    error
+        The exception class raised.
+
+    Returns
+    -------
+    pathlib.Path
+        The path.
+    """
+    path = Path(path)
+    try:
+        info = os.stat(path)
+    except FileNotFoundError:
+        raise error(f"{path}: no such file; check the path") from None
+    except OSError as exc:
+        raise error(f"{path}: cannot read ({exc.strerror}); check the path and its permissions") from None
+    if not stat.S_ISREG(info.st_mode):
+        raise error(f"{path}: is {file_kind(info.st_mode)}, not a file; give the path of a {what}")
+    return path
 
 
 def read_bytes(path: str | Path, *, what: str = "file", limit: int | None = None,

@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pandas as pd
 
+from dipfit._files import require_file
 from dipfit.errors import DataError
 from dipfit.io.forceplate import (
     _LENGTH_UNITS,
@@ -122,9 +123,7 @@ def open_c3d(path: str | Path) -> ezc3d.c3d:
         import ezc3d
     except ImportError:  # pragma: no cover - ezc3d is a dependency of the c3d and test extras
         raise DataError(f"{path}: reading C3D needs ezc3d; pip install 'dipfit[c3d]'") from None
-    path = Path(path)
-    if not path.exists():
-        raise DataError(f"{path}: no such file; check the path")
+    path = require_file(path, what="C3D file")  # a folder or FIFO would hang ezc3d
     try:
         return ezc3d.c3d(str(path))
     except (RuntimeError, OSError, ValueError) as exc:

@@ -44,6 +44,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from dipfit._files import require_file
 from dipfit.anthropometrics import HEIGHT_FRACTIONS
 from dipfit.errors import DataError
 from dipfit.io.c3d import LabRecording
@@ -65,8 +66,7 @@ THIGH_FRACTION = HEIGHT_FRACTIONS["greater_trochanter"] - HEIGHT_FRACTIONS["knee
 
 
 def _lines(path: Path) -> list[str]:
-    if not path.exists():
-        raise DataError(f"{path}: no such file; check the path")
+    path = require_file(path, what="file from OpenSim (.trc, .mot or .sto)")  # a FIFO would block the read for good
     try:
         return path.read_text(errors="strict").splitlines()
     except (OSError, UnicodeDecodeError) as exc:
