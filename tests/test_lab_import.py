@@ -200,3 +200,25 @@ def test_a_folder_or_fifo_named_like_a_lab_file_is_refused_at_once(tmp_path, suf
     assert done.stderr.strip().splitlines() == [f"dipfit import: error: {source}: is {what}, not a file; give the "
                                                 f"path of a {expected}"]
     assert not (tmp_path / "t.csv").exists()
+
+
+def test_import_replaces_its_own_trial_but_never_a_users_file(tmp_path, capsys):
+    c3d, _, _ = lab_file(tmp_path, reference(steps=(0.3,)))
+    subject = str(subject_file(tmp_path))
+    args = ["--subject", subject, "--target", "TARGET"]
+    assert main(["import", str(c3d), "--out", str(tmp_path / "t.csv"), *args]) == 0
+    first = (tmp_path / "t.csv").read_bytes()
+    assert main(["import", str(c3d), "--out", str(tmp_path / "t.csv"), *args]) == 0  # a re-run replaces its trial
+    assert (tmp_path / "t.csv").read_bytes() == first
+    capsys.readouterr()
+    for mine in ("mine.csv", "notes.json"):  # a user's file at the trial's path or at its sidecar's
+        (tmp_path / mine).write_text("precious\n")
+        out = tmp_path / (mine.split(".")[0] + ".csv")
+        assert main(["import", str(c3d), "--out", str(out), *args]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err == (f"dipfit import: error: {tmp_path / mine}: exists and is not part of a dipfit trial; dipfit "
+                       "import replaces only a trial (a previous import's): choose another --out, or move the file "
+                       "away")
+        assert (tmp_path / mine).read_text() == "precious\n"
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(("mine", "notes"))) == ["mine.csv",
+                                                                                                 "notes.json"]

@@ -135,6 +135,38 @@ def _spans(mask: np.ndarray, first: int) -> str:
     return ", ".join(spans[:4]) + (" ..." if len(spans) > 4 else "")
 
 
+def _check_replaceable(out: Path) -> None:
+    """Refuse to replace ``out`` or its sidecar unless each is absent or part of a dipfit trial
+    (a CSV whose header starts with ``time_s``, a JSON object with ``sampling_rate_hz`` and
+    ``subject``): an import re-run into its trial replaces it, a user's own file is never lost
+    (measured before: ``--out mine.csv`` replaced a user's mine.csv and mine.json)."""
+    import json
+
+    from dipfit._files import read_bytes
+
+    sidecar = out.with_suffix(".json")
+    for path, kind in ((out, "CSV"), (sidecar, "JSON")):
+        if not os.path.lexists(path):
+            continue
+        try:
+            data = read_bytes(path, what=f"trial {kind}", limit=50_000_000 if kind == "CSV" else 1_000_000)
+        except DataError as exc:
+            raise DataError(f"{exc}; dipfit import replaces only a trial it could have written: choose another "
+                            "--out") from None
+        if kind == "CSV":
+            first = data.lstrip(b"\xef\xbb\xbf").split(b"\n", 1)[0].strip()
+            ours = first.split(b",")[0].strip() == b"time_s"
+        else:
+            try:
+                meta = json.loads(data)
+            except ValueError:
+                meta = None
+            ours = isinstance(meta, dict) and {"sampling_rate_hz", "subject"} <= meta.keys()
+        if not ours:
+            raise DataError(f"{path}: exists and is not part of a dipfit trial; dipfit import replaces only a trial "
+                            "(a previous import's): choose another --out, or move the file away")
+
+
 def import_trial(source: str | Path, out: str | Path, *, subject, target: str | None = None,
                  markers: Mapping | None = None, forward: str | None = None, vertical: str | None = None,
                  frames: tuple[int, int] | None = None, side: str = "both",
@@ -205,6 +237,7 @@ def import_trial(source: str | Path, out: str | Path, *, subject, target: str | 
         how.append(f"cop_m from force plates {', '.join(map(str, recording.cop.plates_used))} (net CoP, SI)")
     description = "; ".join(how + notes)
 
+    _check_replaceable(out)
     staging = out.with_name(f".{out.stem}.importing-{uuid.uuid4().hex[:8]}.csv")
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
