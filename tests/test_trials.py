@@ -83,6 +83,16 @@ def small_trial():
         (lambda d, m: (d.assign(ankle_rad=np.where(d.index == 7, np.nan, d.ankle_rad)), m),
          ["column ankle_rad, row 9 holds nan:"]),  # the value as a user writes it, not np.float64(nan)
         (lambda d, m: (d.head(5), m), ["only 5 samples"]),
+        # 0.09 s of a 0.2 Hz step: no period whole (its analysis filter failed with a traceback)
+        (lambda d, m: (d.head(10), m), ["10 samples span 0.1 s", "at least two periods"]),
+        # positions in mm, cm, or one wild sample: further from the ankle than the body reaches
+        (lambda d, m: (d.assign(target_m=d.target_m * 1000), m), ["target_m reaches 200 m", "(mm or cm?)",
+                                                                  "metres from the ankle"]),
+        (lambda d, m: (d.assign(target_m=d.target_m * 100), m), ["target_m reaches 20 m", "(mm or cm?)"]),
+        (lambda d, m: (d.assign(head_m=d.target_m * 1000), m), ["head_m reaches 200 m"]),
+        (lambda d, m: (d.assign(cop_m=0.03 * np.sin(d.time_s) * 1000), m), ["cop_m reaches", "a foot length (0.25 m)"]),
+        (lambda d, m: (d.assign(target_m=np.where(d.index == 50, 1e200, d.target_m)), m),
+         ["target_m reaches 1e+200 m at row 52", "check that sample"]),
     ],
 )
 def test_bad_trials_are_refused(tmp_path, change, words):
@@ -156,6 +166,7 @@ def test_random_malformed_tables_raise_only_data_errors(tmp_path, columns, rows,
         (lambda d, m: (d.drop(columns=["target_m"]), m), ["missing columns", "target_m"]),
         (lambda d, m: (d.assign(ankle_rad=np.degrees(d.ankle_rad) * 10), m), ["ankle_rad", "degrees"]),
         (lambda d, m: (d, None), ["sidecar", "missing"]),
+        (lambda d, m: (d.assign(target_m=d.target_m * 1000), m), ["target_m reaches", "metres"]),
     ],
 )
 def test_every_command_that_reads_trials_refuses_bad_ones(tmp_path, command, change, words):
@@ -212,3 +223,17 @@ def test_write_trial_round_trips_and_a_failed_write_leaves_the_trial_there_as_it
     with pytest.raises(KeyboardInterrupt):
         write_trial(path, data.iloc[:10], subject={**subject, "id": "other"}, sampling_rate=50.0, source="x")
     assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before
+
+
+def test_analyze_refuses_a_trial_too_slow_to_differentiate(tmp_path):
+    # 5 Hz: the analysis filter's 2.5 Hz cutoff would sit on the Nyquist frequency (a traceback before)
+    data, meta = small_trial()
+    data = data.iloc[::20].reset_index(drop=True)
+    write(tmp_path, data, {**meta, "sampling_rate_hz": 5.0})
+    result = subprocess.run([sys.executable, "-m", "dipfit.cli", "analyze", "trial.csv", "--out", "out"],
+                            capture_output=True, text=True, cwd=tmp_path)
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert result.stderr.strip() == ("dipfit analyze: error: trial.csv: sampled at 5 Hz; the analysis low-passes the "
+                                     "angles at 2.5 Hz before differentiating them and needs at least 10 Hz: record "
+                                     "at a higher rate (motion capture: 100 Hz)")
+    assert not (tmp_path / "out").exists()

@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from dipfit.errors import DataError
 from dipfit.metrics import (
     STEP_COLUMNS,
     _moving_phase_columns,
@@ -156,9 +157,18 @@ def analyze(trial: Trial) -> Analysis:
         ``DERIVATIVE_CUTOFF_HZ`` (zero-phase 4th-order Butterworth); the angles themselves are
         used as they are for the phase and amplitudes. Torques: the subject's DIP inverse
         dynamics; the CoP those torques imply: eq. (1).
+
+    Raises
+    ------
+    DataError
+        If the trial is sampled below 4 ``DERIVATIVE_CUTOFF_HZ`` (10 Hz).
     """
     from dipfit.model import DIP
 
+    if not trial.sampling_rate >= 4 * DERIVATIVE_CUTOFF_HZ:  # the cutoff at most half the Nyquist frequency
+        raise DataError(f"{trial.path}: sampled at {trial.sampling_rate:g} Hz; the analysis low-passes the angles at "
+                        f"{DERIVATIVE_CUTOFF_HZ:g} Hz before differentiating them and needs at least "
+                        f"{4 * DERIVATIVE_CUTOFF_HZ:g} Hz: record at a higher rate (motion capture: 100 Hz)")
     dip = DIP(trial.body)
     data = trial.data
     q = data[["ankle_rad", "hip_rad"]].to_numpy()

@@ -297,6 +297,25 @@ def detect_steps(time: np.ndarray, target: np.ndarray, *, tolerance: float = 0.0
     return labels
 
 
+def _check_metres(path: Path, data: pd.DataFrame, body: Body) -> None:
+    """Positions in metres from the ankle: the head and the target it tracks within the subject's
+    height of the ankle (a standing body reaches no further), the CoP within a foot length. A
+    column in mm or cm (or one wild sample) lies far beyond: measured before, a trial whose
+    target_m and head_m were in mm was analysed as 200 m of sway."""
+    limits = {"target_m": (body.height, f"the subject's height ({body.height:g} m)"),
+              "head_m": (body.height, f"the subject's height ({body.height:g} m)"),
+              "cop_m": (body.foot.length, f"a foot length ({body.foot.length:.3g} m)")}
+    for column, (limit, what) in limits.items():
+        if column not in data:
+            continue
+        values = data[column].to_numpy()
+        row = int(np.argmax(np.abs(values)))
+        if abs(values[row]) > limit:
+            unit = " (mm or cm?)" if abs(values[row]) > 5 * limit else ""
+            raise DataError(f"{path}: {column} reaches {values[row]:.4g} m at row {row + 2}, further from the ankle "
+                            f"than {what}{unit}: give positions in metres from the ankle, and check that sample")
+
+
 def read_trial(path: str | Path) -> Trial:
     """Read and validate a trial (CSV + JSON sidecar, contracts "Trial files").
 
@@ -396,6 +415,12 @@ def read_trial(path: str | Path) -> Trial:
         data["frequency_hz"] = detect_steps(time, data.target_m.to_numpy())
     if not np.isfinite(data.frequency_hz).any():
         raise DataError(f"{path}: no frequency step found in target_m; add a frequency_hz column")
+    fastest = float(np.nanmax(data.frequency_hz))
+    span = len(data) * np.median(dt)  # each sample stands for one interval
+    if span * fastest < 2 - 1e-9:
+        raise DataError(f"{path}: {len(data)} samples span {span:.3g} s, {span * fastest:.2g} periods of its fastest "
+                        f"step ({fastest:g} Hz); a trial needs at least two periods of the target")
+    _check_metres(path, data, body)
     _check_moving(path, data)
     _check_standing(path, data, body, rate)
     return Trial(path, data, body, rate, source)
