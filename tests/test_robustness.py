@@ -233,6 +233,28 @@ def test_a_folder_named_like_a_trial_in_a_cohort_is_recorded_as_failed(tmp_path,
     assert not bad.success.any() and bad.message.str.contains("not a file").all()
 
 
+def test_a_cohort_whose_every_trial_fails_exits_1_with_each_reason_in_its_table(tmp_path, capsys):
+    # Before: a KeyError traceback (the failed records hold no gain columns) and a fits/ folder left.
+    from dipfit.cli import main
+
+    trials = tmp_path / "trials"
+    trials.mkdir()
+    write(trials, sway().drop(columns=["hip_rad"]), name="no_hip")
+    (trials / "x.csv").mkdir()
+    out = tmp_path / "out"
+    assert main(["study", "cohort", "--quick", "--trials", str(trials), "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    assert err.strip().splitlines()[-1] == (f"dipfit study cohort: no step of the 2 trials was fitted; "
+                                            f"{out}/cohort_gains.csv gives each trial's reason")
+    table = pd.read_csv(out / "cohort_gains.csv").set_index("subject")
+    assert not table.success.any()
+    assert "missing columns ['hip_rad']" in table.loc["no_hip", "message"]
+    assert "not a file" in table.loc["x", "message"]
+    summary = pd.read_csv(out / "cohort_summary.csv")
+    assert len(summary) == 0 and "kp_ankle_mean" in summary.columns
+
+
 # -- the degrees hint --------------------------------------------------------------------------
 def test_the_shipped_reference_and_a_real_standing_posture_are_standing_sway():
     trial = read_trial(datasets.path("reference_subject.csv"))

@@ -310,6 +310,9 @@ def study_cohort(out: str | Path, *, trials: str | Path | None = None, quick: bo
     from dipfit.controller import GAIN_NAMES
 
     ok = table[table.success.astype(str).str.lower().eq("true")]
+    # Where no trial was fitted (every file refused, every step failed) the records hold no gain
+    # columns: the summary and the figure are empty, and the table says why for each trial.
+    ok = ok.reindex(columns=list(dict.fromkeys([*ok.columns, "subject", "frequency_hz", *GAIN_NAMES])))
     summary = ok.groupby("frequency_hz")[list(GAIN_NAMES)].agg(["mean", "std", "count"])
     summary.columns = [f"{name}_{stat}" for name, stat in summary.columns]
     write_table(summary.reset_index(), out / "cohort_summary.csv")
