@@ -370,3 +370,22 @@ def test_a_plate_with_damaged_corners_is_left_out_and_its_load_not_guessed(tmp_p
     plates[0].force = standing_load(truth, side=0.12)[0]
     recording = read_c3d(write_c3d(tmp_path / "one.c3d", markers=markers, plates=plates), body_mass=MASS)
     assert recording.cop.invalid_frames == 0 and recording.cop.plates_used == (1,)
+
+
+@pytest.mark.parametrize("cut", ["half", "last frame"])
+def test_a_truncated_c3d_is_refused_not_read_short(tmp_path, cut):
+    # ezc3d reads what is there and rewrites the header's count to it: before, a file cut to
+    # half its bytes came in as a 1664-frame recording of a 3333-frame trial without a word.
+    markers, _ = posture()
+    path = write_c3d(tmp_path / "trial.c3d", markers=markers, plates=[], factor=FACTOR)
+    whole = path.read_bytes()
+    assert len(read_c3d(path).data) == FRAMES  # the file as written reads whole
+    import struct
+
+    points, analogs, _, _, _, scale, start = struct.unpack("<HHHHHfH", whole[2:18])  # header words 2-9
+    frame_bytes = (4 * points + analogs) * (4 if scale < 0 else 2)  # float or integer samples
+    data_end = 512 * (start - 1) + FRAMES * frame_bytes  # the file is padded to 512-byte blocks after it
+    keep = len(whole) // 2 if cut == "half" else data_end - frame_bytes // 2
+    path.write_bytes(whole[:keep])
+    with pytest.raises(DataError, match=rf"header declares {FRAMES} frames but the file holds \d+: it is truncated"):
+        read_c3d(path)

@@ -20,6 +20,7 @@ and a label beyond those, a label listed twice or a missing one is a DataError n
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -125,9 +126,37 @@ def open_c3d(path: str | Path) -> ezc3d.c3d:
         raise DataError(f"{path}: reading C3D needs ezc3d; pip install 'dipfit[c3d]'") from None
     path = require_file(path, what="C3D file")  # a folder or FIFO would hang ezc3d
     try:
-        return ezc3d.c3d(str(path))
+        c3d = ezc3d.c3d(str(path))
     except (RuntimeError, OSError, ValueError) as exc:
         raise DataError(f"{path}: not a readable C3D file ({exc})") from None
+    declared = _declared_frames(path)
+    held = np.asarray(c3d["data"]["points"]).shape[2]
+    if declared is not None and held < declared:
+        # ezc3d reads what is there and rewrites the header's count to it: a file cut short (a copy
+        # interrupted, a download) would otherwise come in as a shorter recording without a word.
+        raise DataError(f"{path}: the header declares {declared} frames but the file holds {held}: it is "
+                        "truncated; copy it again from the lab's original")
+    return c3d
+
+
+def _declared_frames(path: Path) -> int | None:
+    """The frame count a C3D file's own header declares (words 4 and 5: first and last frame),
+    or None where it cannot say (a count beyond the 16-bit words, an unknown processor type)."""
+    with open(path, "rb") as handle:  # a regular file: require_file checked it
+        header = handle.read(512)
+        if len(header) < 10 or header[1] != 0x50:
+            return None
+        handle.seek((header[0] - 1) * 512)
+        parameters = handle.read(4)
+    if len(parameters) < 4:
+        return None
+    order = {84: "<", 85: "<", 86: ">"}.get(parameters[3])  # Intel, DEC, MIPS (C3D User Guide, ch. 2)
+    if order is None:
+        return None
+    first, last = struct.unpack(f"{order}HH", header[6:10])
+    if last == 0xFFFF or last < first:
+        return None
+    return last - first + 1
 
 
 def _values(c3d, group: str, name: str, default=None):
