@@ -132,3 +132,28 @@ def test_the_names_the_command_line_knows_early_agree_with_their_owners():
     assert set(_names.STUDY_NAMES) == set(STUDIES)
     assert set(_names.STRATEGY_NAMES) <= set(STRATEGIES)
     assert set(_names.PASSIVE_MODELS) == set(PASSIVES)
+
+
+@pytest.mark.parametrize("name", ["two\nlines.csv", "esc\x1b[31mred.csv", "tab\there.csv"])
+def test_an_error_naming_a_hostile_file_name_stays_one_printable_line(tmp_path, name):
+    (tmp_path / name).write_text("time_s,target_m\n0,0\n")
+    done = subprocess.run([sys.executable, "-m", "dipfit.cli", "analyze", name, "--out", "out"], cwd=tmp_path,
+                          capture_output=True, text=True)
+    assert done.returncode == 2
+    lines = done.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].isprintable(), done.stderr  # no raw newline, escape or tab
+    assert repr(name)[1:-1] in lines[0]  # the name shown escaped, as Python writes it
+
+
+def test_an_error_quoting_a_huge_value_is_cut_to_a_line_that_keeps_its_start_and_its_fix(tmp_path):
+    (tmp_path / "t.csv").write_text("time_s,target_m,ankle_rad,hip_rad," + "x" * 200_000 + "\n0,0,0,0,0\n")
+    (tmp_path / "t.json").write_text('{"subject": {"id": "s", "mass_kg": 70, "height_m": 1.75, "foot_length_m": 0.26},'
+                                     ' "sampling_rate_hz": 100, "source": "test"}')
+    done = subprocess.run([sys.executable, "-m", "dipfit.cli", "analyze", "t.csv", "--out", "out"], cwd=tmp_path,
+                          capture_output=True, text=True)
+    assert done.returncode == 2
+    (line,) = done.stderr.splitlines()
+    from dipfit.cli import MAX_LINE
+
+    assert len(line) <= MAX_LINE + 60 and line.startswith("dipfit analyze: error: t.csv: ")
+    assert "characters ...]" in line

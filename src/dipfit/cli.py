@@ -544,6 +544,21 @@ def _os_error_line(exc: OSError) -> str:
 _terminated = []
 
 
+#: Longest error line printed [characters]: longer ones keep their start (the file, the problem)
+#: and their end (the fix) around an ellipsis. A value quoted from a hostile file (a 200 kB
+#: column name, a line of NUL bytes) made a 20-200 kB "line".
+MAX_LINE = 1000
+
+
+def _one_line(text: str) -> str:
+    """``text`` as one printable line: control characters (a newline or an escape sequence in a
+    file's name, NUL bytes in its data) shown escaped, and at most MAX_LINE characters."""
+    text = "".join(c if c.isprintable() else repr(c)[1:-1] for c in str(text))
+    if len(text) > MAX_LINE:
+        text = f"{text[: MAX_LINE * 3 // 5]} [... {len(text) - MAX_LINE + 40} characters ...] {text[-MAX_LINE // 3:]}"
+    return text
+
+
 def _raise_terminated(signum, frame):
     _terminated.append(signum)
     raise Terminated
@@ -589,17 +604,17 @@ def main(argv: Sequence[str] | None = None) -> int:
                     "to resume") if finished else "; no fit had finished"
         elif getattr(args, "out", None):
             kept = f"; nothing was written to {args.out}"
-        print(f"{name}: {'terminated' if terminated else 'interrupted'}{kept}", file=sys.stderr)
+        print(_one_line(f"{name}: {'terminated' if terminated else 'interrupted'}{kept}"), file=sys.stderr)
         return 143 if terminated else 130
     except DipfitError as exc:  # bad input, an output folder in the way, a lost scheduler: one line
-        print(f"{name}: error: {exc}", file=sys.stderr)
+        print(f"{name}: error: {_one_line(exc)}", file=sys.stderr)
         return 2
     except MemoryError:
         print(f"{name}: error: out of memory; give a smaller job (fewer or shorter steps, a shorter protocol, "
               "fewer --jobs) or use a machine with more memory", file=sys.stderr)
         return 2
     except OSError as exc:
-        print(f"{name}: error: {_os_error_line(exc)}", file=sys.stderr)
+        print(f"{name}: error: {_one_line(_os_error_line(exc))}", file=sys.stderr)
         return 2
     finally:
         if previous is not None:
