@@ -173,3 +173,11 @@ def test_a_mass_and_height_no_person_has_together_are_refused(mass, height):
 def test_thin_heavy_small_and_tall_people_are_bodies(mass, height):
     body = Body.from_anthropometrics(mass, height)
     assert body.mass == pytest.approx(mass, rel=1e-3)
+
+
+@pytest.mark.parametrize("value", ["21", True])
+def test_a_body_field_that_is_text_or_a_bool_is_refused(value):
+    data = Body.paper_subject().to_dict()
+    data["legs"]["mass"] = value
+    with pytest.raises(BodyError, match=r"legs\.mass = .*must be a number"):
+        Body.from_dict(data)

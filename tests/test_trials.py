@@ -10,7 +10,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from dipfit import datasets
+from dipfit import Body, datasets
 from dipfit.analysis import analyze
 from dipfit.io import DataError, detect_steps, read_trial
 
@@ -91,6 +91,11 @@ def small_trial():
         (lambda d, m: (d.assign(target_m=d.target_m * 100), m), ["target_m reaches 20 m", "(mm or cm?)"]),
         (lambda d, m: (d.assign(head_m=d.target_m * 1000), m), ["head_m reaches 200 m"]),
         (lambda d, m: (d.assign(cop_m=0.03 * np.sin(d.time_s) * 1000), m), ["cop_m reaches", "a foot length (0.25 m)"]),
+        # an explicit body that is not the subject: a 5000 kg trunk beside mass_kg = 70
+        (lambda d, m: (d, {**m, "body": {**Body.from_anthropometrics(70.0, 1.75, foot_length=0.25).to_dict(),
+                                         "trunk": {**Body.from_anthropometrics(70.0, 1.75).to_dict()["trunk"],
+                                                   "mass": 5000.0}}}),
+         ["segments weigh 50", "kg but subject.mass_kg is 70 kg", "agree within 5 %"]),
         (lambda d, m: (d.assign(target_m=np.where(d.index == 50, 1e200, d.target_m)), m),
          ["target_m reaches 1e+200 m at row 52", "check that sample"]),
     ],

@@ -440,7 +440,8 @@ class Body:
         ------
         BodyError
             When ``data`` is not a dict, has an unknown, missing or non-dict entry, an entry with
-            missing or unknown fields, or a field value a segment or foot refuses.
+            missing or unknown fields, a field that is text or a bool, or a field value a segment
+            or foot refuses.
         """
         if not isinstance(data, dict):
             raise BodyError(f"{source}: must be an object with 'legs', 'trunk' and 'foot'")
@@ -460,6 +461,10 @@ class Body:
                 problems = ([f"missing fields {missing}"] if missing else []) + (
                     [f"unknown fields {extra}"] if extra else [])
                 raise BodyError(f"{source}.{key}: {', '.join(problems)}; the fields are {names}")
+            for n in names:  # a JSON string ("21") or bool is not a measurement, even where float() reads it
+                if isinstance(entry[n], str | bool):
+                    raise BodyError(f"{source}.{key}.{n} = {entry[n]!r}: must be a number (SI units), not "
+                                    f"{'text' if isinstance(entry[n], str) else 'a bool'}")
             if kind is Segment:
                 parts[key] = Segment(**{n: entry[n] for n in names}, name=key)
             else:

@@ -113,6 +113,12 @@ def _unknown(path, where: str, data: dict, allowed) -> None:
                         f"the keys are {', '.join(allowed)}")
 
 
+#: Largest relative difference between a sidecar's explicit body mass and its subject.mass_kg:
+#: the published segment tables sum to within 0.1 % of the whole body (de Leva 1996 female:
+#: 99.99 %); a scale's reading and a model's segments within 5 %.
+MASS_AGREEMENT = 0.05
+
+
 def subject_from(data: dict, path: str | Path) -> Body:
     """The Body of an already-parsed subject JSON (see [`load_subject`][dipfit.io.files.load_subject]).
 
@@ -149,7 +155,16 @@ def subject_from(data: dict, path: str | Path) -> Body:
                 for part, fields in BODY_KEYS.items():
                     if isinstance(body.get(part), dict):
                         _unknown(path, f"body.{part}", body[part], fields)
-            return Body.from_dict(body, source=f"{path}: body")
+            explicit = Body.from_dict(body, source=f"{path}: body")
+            stated = data.get("subject", {}).get("mass_kg") if isinstance(data.get("subject"), dict) else None
+            if isinstance(stated, int | float) and not isinstance(stated, bool) and stated > 0 \
+                    and abs(explicit.mass - stated) > MASS_AGREEMENT * stated:
+                # Both given, they must describe one person (measured before: a 5000 kg trunk beside
+                # subject.mass_kg = 75 was analysed as 9354 N m of ankle torque).
+                raise DataError(f"{path}: the body's segments weigh {explicit.mass:.4g} kg but subject.mass_kg is "
+                                f"{stated:g} kg; fix the one that is wrong (they must agree within "
+                                f"{100 * MASS_AGREEMENT:g} %)")
+            return explicit
         if "subject" in data:
             subject = data["subject"]
             if not isinstance(subject, dict):
