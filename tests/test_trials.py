@@ -242,3 +242,19 @@ def test_analyze_refuses_a_trial_too_slow_to_differentiate(tmp_path):
                                      "angles at 2.5 Hz before differentiating them and needs at least 10 Hz: record "
                                      "at a higher rate (motion capture: 100 Hz)")
     assert not (tmp_path / "out").exists()
+
+
+def test_files_too_big_to_be_a_trial_are_refused_before_they_are_parsed(tmp_path, monkeypatch):
+    import dipfit.io.trial as trial_module
+
+    data, meta = small_trial()
+    path = write(tmp_path, data, meta)
+    with path.open("a") as handle:
+        handle.write("1," * 20_000 + "\n")  # one 40 kB line: no trial's row
+    with pytest.raises(DataError, match=r"a line of 40,000 bytes.*is this a CSV of samples\?"):
+        read_trial(path)
+    path = write(tmp_path, data, meta)
+    read_trial(path)  # 3000 samples: a trial
+    monkeypatch.setattr(trial_module, "MAX_SAMPLES", 2999)  # the same check as at two million, sooner
+    with pytest.raises(DataError, match=r"3,001 lines, more than the 2,999 samples a trial may hold"):
+        read_trial(path)

@@ -437,10 +437,28 @@ def _split(line: str, sep: str | None) -> list[str]:
     return [cell.strip().strip('"').strip("'").strip() for cell in cells]
 
 
+#: Largest trial CSV [bytes], longest line [bytes] and most samples a trial may hold: the
+#: paper's protocol is 43,600 samples (5 MB); two million are 5.6 hours at 100 Hz, or the
+#: protocol at 4.6 kHz. A file beyond them is not a trial (a whole session's export, a
+#: binary file saved as CSV) and would take minutes and gigabytes before any check.
+MAX_TRIAL_BYTES = 500_000_000
+MAX_LINE_BYTES = 10_000
+MAX_SAMPLES = 2_000_000
+
+
 def _read_table(path: Path) -> pd.DataFrame:
     """The CSV as a DataFrame of text and numbers, its dialect detected from the header line:
     the separator that yields the most known column names, a decimal comma if the values use one."""
-    text = decode_text(read_bytes(path, what="trial CSV"), path)
+    raw = read_bytes(path, what="trial CSV", limit=MAX_TRIAL_BYTES)
+    breaks = np.flatnonzero(np.frombuffer(raw, np.uint8) == 10)
+    longest = int(np.max(np.diff(np.concatenate([[-1], breaks, [len(raw)]])))) - 1
+    if longest > MAX_LINE_BYTES:  # pandas would hold gigabytes for one such line (measured: 12.9 GB for 200 MB)
+        raise DataError(f"{path}: a line of {longest:,} bytes; a trial's lines are its header and one row a sample "
+                        f"(at most {MAX_LINE_BYTES:,} bytes): is this a CSV of samples?")
+    if breaks.size > MAX_SAMPLES + 1:
+        raise DataError(f"{path}: {breaks.size:,} lines, more than the {MAX_SAMPLES:,} samples a trial may hold "
+                        "(the paper's protocol is 43,600 at 100 Hz); cut the file to the trial")
+    text = decode_text(raw, path)
     lines = [line for line in text.splitlines() if line.strip()]
     if not lines:
         raise DataError(f"{path}: the file is empty; a trial is a CSV with the columns {list(REQUIRED_COLUMNS)}")
