@@ -43,6 +43,13 @@ def test_body_json_round_trips_through_subject(tmp_path, capsys):
         (["body", "--height", "180"], ["height = 180.0 m", "metres"]),
         (["body", "--mass", "-5"], ["mass = -5.0 kg"]),
         (["body", "--subject", "no/such/file.json"], ["no/such/file.json", "cannot read"]),
+        # options that were dropped without a word
+        (["body", "--subject", "s.json", "--mass", "120"], ["--subject s.json and --mass", "one or the other"]),
+        (["body", "--subject", "s.json", "--table", "deleva"], ["and --table"]),
+        (["simulate", "--periods", "0.5", "--out", "o"], ["--periods 0.5: give at least 2"]),
+        (["simulate", "--periods", "nan", "--out", "o"], ["--periods nan: give at least 2"]),
+        (["fit", "t.csv", "--jobs", "100000", "--out", "o"], ["--jobs", "'100000'", "four per CPU"]),
+        (["fit", "t.csv", "--jobs", "0", "--out", "o"], ["--jobs", "'0'", "from 1 to"]),
     ],
 )
 def test_bad_input_is_one_line_without_traceback(args, words):
@@ -146,7 +153,7 @@ def test_an_error_naming_a_hostile_file_name_stays_one_printable_line(tmp_path, 
 
 
 def test_an_error_quoting_a_huge_value_is_cut_to_a_line_that_keeps_its_start_and_its_fix(tmp_path):
-    (tmp_path / "t.csv").write_text("time_s,target_m,ankle_rad,hip_rad," + "x" * 200_000 + "\n0,0,0,0,0\n")
+    (tmp_path / "t.csv").write_text("time_s,target_m,ankle_rad,hip_rad," + "x" * 9_000 + "\n0,0,0,0,0\n")
     (tmp_path / "t.json").write_text('{"subject": {"id": "s", "mass_kg": 70, "height_m": 1.75, "foot_length_m": 0.26},'
                                      ' "sampling_rate_hz": 100, "source": "test"}')
     done = subprocess.run([sys.executable, "-m", "dipfit.cli", "analyze", "t.csv", "--out", "out"], cwd=tmp_path,

@@ -68,10 +68,17 @@ def _trial_inputs(path: str) -> list[Path]:
 
 def _body_command(args: argparse.Namespace) -> int:
     if args.subject is not None:
+        given = [f"--{name.replace('_', '-')}" for name in ("mass", "height", "foot_length", "table")
+                 if getattr(args, name) is not None]
+        if given:  # the file's body would be printed and the options dropped without a word
+            raise CommandError(f"--subject {args.subject} and {', '.join(given)}: the file gives the whole body; "
+                               "use one or the other")
         body = Body.from_json(Path(args.subject))
     else:
-        body = Body.from_anthropometrics(args.mass, args.height, foot_length=args.foot_length,
-                                         table=args.table)
+        body = Body.from_anthropometrics(PAPER_SUBJECT["mass"] if args.mass is None else args.mass,
+                                         PAPER_SUBJECT["height"] if args.height is None else args.height,
+                                         foot_length=PAPER_SUBJECT["foot_length"] if args.foot_length is None
+                                         else args.foot_length, table=args.table or "winter")
     if args.json:
         print(body.to_json())
         return 0
@@ -178,6 +185,11 @@ def _simulate(args: argparse.Namespace, figures) -> int:
         if args.frequencies is not None:
             options["frequencies"] = args.frequencies
         if args.periods is not None:
+            if not args.periods >= 2:  # NaN too
+                # The steps table measures each step over its whole periods after the first (the
+                # transient): fewer than two leave it a header alone (measured: --periods 0.5).
+                raise CommandError(f"--periods {args.periods:g}: give at least 2; each step is measured over its "
+                                   "whole periods after the first")
             options["periods"] = args.periods
     elif args.frequencies is not None or args.periods is not None:
         raise CommandError("--frequencies and --periods apply to --protocol stepped only; "
@@ -361,12 +373,10 @@ def build_parser() -> argparse.ArgumentParser:
         "body", help="print a subject's body-segment parameters",
         description="Body-segment parameters from anthropometric tables (Winter 2009 or de Leva "
                     "1996), or from a JSON file of explicit fields.")
-    body.add_argument("--mass", type=float, default=PAPER_SUBJECT["mass"], help="body mass [kg] (default 75)")
-    body.add_argument("--height", type=float, default=PAPER_SUBJECT["height"],
-                      help="stature [m] (default 1.80)")
-    body.add_argument("--foot-length", type=float, default=PAPER_SUBJECT["foot_length"],
-                      help="foot length [m] (default 0.20)")
-    body.add_argument("--table", choices=["winter", "deleva", "deleva-female"], default="winter")
+    body.add_argument("--mass", type=float, help="body mass [kg] (default 75)")
+    body.add_argument("--height", type=float, help="stature [m] (default 1.80)")
+    body.add_argument("--foot-length", type=float, help="foot length [m] (default 0.20)")
+    body.add_argument("--table", choices=["winter", "deleva", "deleva-female"], help="segment table (default winter)")
     body.add_argument("--subject", metavar="FILE", help="JSON file with explicit Body fields instead")
     body.add_argument("--json", action="store_true", help="print JSON (readable by --subject)")
     body.set_defaults(run=_body_command)
@@ -412,7 +422,7 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--starts", type=_count, default=4, metavar="N",
                      help="space-filling starts tried where a step fails, ends on a bound or disagrees with its "
                           "neighbours (default 4)")
-    fit.add_argument("--jobs", type=_count, default=1, metavar="N", help="parallel workers for the further starts")
+    fit.add_argument("--jobs", type=_jobs, default=1, metavar="N", help="parallel workers for the further starts")
     fit.add_argument("--shared", type=_parameter_names, metavar="NAMES",
                      help="whole-trial fit with these parameters common to all steps, e.g. "
                           "stiffness_ankle,stiffness_hip,damping_ankle,damping_hip (or 'passive'); default none, "
