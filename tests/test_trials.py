@@ -258,3 +258,15 @@ def test_files_too_big_to_be_a_trial_are_refused_before_they_are_parsed(tmp_path
     monkeypatch.setattr(trial_module, "MAX_SAMPLES", 2999)  # the same check as at two million, sooner
     with pytest.raises(DataError, match=r"3,001 lines, more than the 2,999 samples a trial may hold"):
         read_trial(path)
+
+
+def test_angles_whose_sign_is_reversed_against_the_head_are_refused(tmp_path, reference):
+    # The shipped subject with both angles negated: its head_m now sways against them.
+    data = reference.data.copy()
+    data[["ankle_rad", "hip_rad"]] *= -1
+    meta = json.loads(reference.path.with_suffix(".json").read_text())
+    path = write(tmp_path, data.drop(columns=[c for c in data.columns if c not in
+                                              ("time_s", "target_m", "ankle_rad", "hip_rad", "frequency_hz", "head_m",
+                                               "cop_m")]), meta)
+    with pytest.raises(DataError, match=r"against the head position its angles give \(correlation -(0\.9\d|1\.00)\)"):
+        read_trial(path)

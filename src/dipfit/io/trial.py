@@ -423,6 +423,7 @@ def read_trial(path: str | Path) -> Trial:
     _check_metres(path, data, body)
     _check_moving(path, data)
     _check_standing(path, data, body, rate)
+    _check_head_sign(path, data, body)
     return Trial(path, data, body, rate, source)
 
 
@@ -626,6 +627,28 @@ def _excursion(body: Body, q: np.ndarray, rate: float, target: np.ndarray | None
             return beyond, (f"the angles move the head {moved:.2f} m peak to peak while the target moves "
                             f"{tracked:.2f} m (a trunk swinging {np.degrees(np.ptp(q[:, 1])):.0f} deg at the hip)")
     return 0.0, ""
+
+
+def _check_head_sign(path: Path, data: pd.DataFrame, body: Body) -> None:
+    """Refuse a head_m that sways against the head position its own angles give (correlation
+    below -0.5 about their means): one of the two has its sign reversed. Before, a trial whose
+    angles were negated was analysed as it was, a CoP misfit of 0.12 m its only trace. A head
+    marker off the model's head moves with it (a positive correlation, whatever its offset), so
+    only a reversal is refused."""
+    if "head_m" not in data.columns:
+        return
+    from dipfit.model import DIP
+
+    model = DIP(body).head_position(data[["ankle_rad", "hip_rad"]].to_numpy())
+    measured = data.head_m.to_numpy()
+    a, b = model - model.mean(), measured - measured.mean()
+    if not (np.std(a) > 0 and np.std(b) > 0):
+        return
+    correlation = float(np.mean(a * b) / (np.std(a) * np.std(b)))
+    if correlation < -0.5:
+        raise DataError(f"{path}: head_m sways against the head position its angles give (correlation "
+                        f"{correlation:.2f}): the sign of the angles (or of head_m) is reversed; dipfit's angles "
+                        "and positions are positive forward (contracts: sign conventions)")
 
 
 def _check_standing(path: Path, data: pd.DataFrame, body: Body, rate: float) -> None:
