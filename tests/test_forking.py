@@ -89,3 +89,85 @@ def test_with_another_thread_running_the_plain_loop_runs_here():
     finally:
         stop.set()
         other.join()
+
+
+def test_background_runs_in_another_process_and_gives_its_answer_or_its_error():
+    _run('''
+import time
+from dipfit._forking import background
+
+with background(lambda: (os.getpid(), sum(range(10)))) as job:
+    assert job is not None
+    child = job.pid
+    pid, value = job.result()
+assert pid == child != os.getpid() and value == 45 and children() == set()
+
+def bad():
+    raise KeyError("no such step")
+
+with background(bad) as job:
+    try:
+        job.result()
+    except KeyError as exc:
+        assert "no such step" in str(exc)
+    else:
+        raise AssertionError("no error")
+assert children() == set()
+
+try:  # the caller fails before it takes the result: the child is killed, not left running
+    with background(lambda: time.sleep(60)) as job:
+        raise RuntimeError("the caller's own failure")
+except RuntimeError:
+    pass
+assert children() == set()
+print("passed")
+''')
+
+
+def test_background_yields_none_where_it_cannot_fork():
+    from dipfit._forking import background
+
+    stop = threading.Event()
+    other = threading.Thread(target=stop.wait)
+    other.start()
+    try:
+        with background(lambda: 1) as job:
+            assert job is None
+    finally:
+        stop.set()
+        other.join()
+
+
+def test_the_two_chains_of_independent_step_fits_give_the_one_chains_answers():
+    # Without a take-over schedule the later half of the per-step chain runs in a forked process
+    # from the defaults (dipfit.fitting.api._chain_split); its estimates must be the one chain's.
+    _run('''
+import numpy as np
+import dipfit as dp
+from dipfit.fitting import api
+from dipfit.controller import ClosedLoop, Gains
+from dipfit.io import read_trial, write_trial
+import tempfile, pathlib
+body = dp.Body.paper_subject()
+truth = Gains(kp=(3500.0, 2600.0), kd=(520.0, 680.0), stiffness=(1000.0, 260.0), damping=(60.0, 24.0))
+protocol = dp.stepped([0.15, 0.2, 0.25, 0.3], periods=4)
+run = dp.simulate(ClosedLoop(dp.DIP(body), saturation=False), protocol, gains=truth)
+data = run.to_dataframe()
+rng = np.random.default_rng(3)
+for c in ("ankle_rad", "hip_rad"):
+    data[c] += rng.normal(0, np.radians(0.1), len(data))
+path = pathlib.Path(tempfile.mkdtemp()) / "t.csv"
+write_trial(path, data, subject={"id": "t", "mass_kg": 75.0, "height_m": 1.8, "foot_length_m": 0.2},
+            sampling_rate=100.0, source="SYNTHETIC twin (tests)")
+trial = read_trial(path)
+lines = []
+two = dp.fit(trial, saturation=False, mode="per-step", progress=lambda d, t, m: lines.append((d, t, m)))
+assert api._chain_split(trial.fit_steps()) == 2 and children() == set()
+assert [(d, t) for d, t, m in lines if m.startswith("step ")] == [(k, 4) for k in range(1, 5)]  # each, in order
+api._chain_split = lambda steps: None
+one = dp.fit(trial, saturation=False, mode="per-step")
+for a, b in zip(one.results, two.results, strict=True):
+    assert a.success and b.success
+    assert np.max(np.abs(a.vector() - b.vector()) / a.se) < 0.05, (a.frequency, a.vector(), b.vector())
+print("passed")
+''')

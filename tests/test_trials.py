@@ -90,7 +90,8 @@ def small_trial():
                                                                   "metres from the ankle"]),
         (lambda d, m: (d.assign(target_m=d.target_m * 100), m), ["target_m reaches 20 m", "(mm or cm?)"]),
         (lambda d, m: (d.assign(head_m=d.target_m * 1000), m), ["head_m reaches 200 m"]),
-        (lambda d, m: (d.assign(cop_m=0.03 * np.sin(d.time_s) * 1000), m), ["cop_m reaches", "a foot length (0.25 m)"]),
+        (lambda d, m: (d.assign(cop_m=0.03 * np.sin(d.time_s) * 1000), m),
+         ["cop_m reaches", "half the subject's height (0.875 m)"]),
         # an explicit body that is not the subject: a 5000 kg trunk beside mass_kg = 70
         (lambda d, m: (d, {**m, "body": {**Body.from_anthropometrics(70.0, 1.75, foot_length=0.25).to_dict(),
                                          "trunk": {**Body.from_anthropometrics(70.0, 1.75).to_dict()["trunk"],

@@ -15,15 +15,16 @@ before it propagates. Children end with ``os._exit`` (never the parent's buffere
 
 from __future__ import annotations
 
+import contextlib
 import os
 import pickle
 import signal
 import sys
 import threading
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 
-__all__ = ["can_fork", "fork", "fork_map", "processes", "read_to_end"]
+__all__ = ["Background", "background", "can_fork", "fork", "fork_map", "processes", "read_to_end"]
 
 
 def processes() -> int:
@@ -73,6 +74,113 @@ def read_to_end(fd: int) -> bytes:
     return b"".join(parts)
 
 
+def _child(work: Callable, read_fd: int, write_fd: int) -> None:
+    """A forked child's whole life: ``work()``, its answer (or exception) pickled to ``write_fd``,
+    then ``os._exit`` (never the parent's buffered output, atexit or with blocks)."""
+    code = 1
+    try:
+        os.close(read_fd)
+        signal.signal(signal.SIGINT, signal.SIG_DFL)  # the parent reports an interrupt
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        try:
+            answer = ("ok", work())
+        except Exception as exc:  # sent to the parent, which raises it
+            answer = ("failed", exc)
+        try:
+            data = pickle.dumps(answer)
+        except Exception as exc:  # an answer or exception that does not pickle
+            data = pickle.dumps(("failed", RuntimeError(f"a forked process's answer: {exc!r}")))
+        view = memoryview(data)
+        while view:
+            view = view[os.write(write_fd, view):]
+        code = 0
+    finally:
+        os._exit(code)
+
+
+def _answer(data: bytes):
+    state, value = pickle.loads(data) if data else ("failed", RuntimeError("a forked process died"))
+    if state != "ok":
+        raise value
+    return value
+
+
+class Background:
+    """``fn()`` running in a forked child ([`background`][dipfit._forking.background])."""
+
+    def __init__(self, pid: int, fd: int) -> None:
+        self.pid, self.fd = pid, fd
+
+    def result(self):
+        """Wait for the child and return what ``fn()`` returned (or raise what it raised).
+
+        Returns
+        -------
+        object
+            ``fn()``'s value, unpickled.
+        """
+        try:
+            data = read_to_end(self.fd)
+        finally:
+            self._reap(kill=False)
+        return _answer(data)
+
+    def _reap(self, *, kill: bool) -> None:
+        if self.pid is None:
+            return
+        if kill:
+            try:
+                os.kill(self.pid, signal.SIGKILL)
+            except OSError:
+                pass
+        os.close(self.fd)
+        os.waitpid(self.pid, 0)
+        self.pid = None
+
+
+@contextlib.contextmanager
+def background(fn: Callable) -> Iterator[Background | None]:
+    """``fn()`` in a forked child while the caller goes on; ``job.result()`` waits for it.
+
+    Yields None where forking is not safe or there is one core: the caller then runs ``fn()``
+    itself. A child whose result was not taken (the caller failed, or was interrupted) is killed
+    and reaped on the way out: nothing outlives the block.
+
+    Parameters
+    ----------
+    fn : callable
+        Called without arguments in the child; its result must pickle.
+
+    Yields
+    ------
+    Background or None
+        The running child, or None.
+    """
+    if processes() < 2 or not can_fork():
+        yield None
+        return
+    try:
+        read_fd, write_fd = os.pipe()
+    except OSError:
+        yield None
+        return
+    try:
+        pid = fork()
+    except OSError:
+        os.close(read_fd)
+        os.close(write_fd)
+        yield None
+        return
+    if pid == 0:
+        _child(fn, read_fd, write_fd)
+    os.close(write_fd)
+    job = Background(pid, read_fd)
+    try:
+        yield job
+    finally:
+        job._reap(kill=True)
+
+
 def fork_map(fn: Callable, items: Sequence, *, jobs: int | None = None) -> list:
     """``[fn(item) for item in items]``, the items shared among up to ``jobs`` forked processes.
 
@@ -112,33 +220,13 @@ def fork_map(fn: Callable, items: Sequence, *, jobs: int | None = None) -> list:
                 os.close(write_fd)
                 break
             if pid == 0:  # the child: its share of the items, then its answer, then exit
-                code = 1
-                try:
-                    os.close(read_fd)
-                    signal.signal(signal.SIGINT, signal.SIG_DFL)  # the parent reports an interrupt
-                    signal.signal(signal.SIGTERM, signal.SIG_DFL)
-                    try:
-                        answer = ("ok", [fn(item) for item in items[c::jobs]])
-                    except Exception as exc:  # sent to the parent, which raises it
-                        answer = ("failed", exc)
-                    try:
-                        data = pickle.dumps(answer)
-                    except Exception as exc:  # an answer or exception that does not pickle
-                        data = pickle.dumps(("failed", RuntimeError(f"a forked process's answer: {exc!r}")))
-                    view = memoryview(data)
-                    while view:
-                        view = view[os.write(write_fd, view):]
-                    code = 0
-                finally:
-                    os._exit(code)
+                share = items[c::jobs]
+                _child(lambda share=share: [fn(item) for item in share], read_fd, write_fd)
             os.close(write_fd)
             children.append((pid, read_fd))
         if len(children) < jobs:
             raise _NoFork
-        answers = []
-        for _pid, fd in children:
-            data = read_to_end(fd)
-            answers.append(pickle.loads(data) if data else ("failed", RuntimeError("a forked process died")))
+        answers = [read_to_end(fd) for _pid, fd in children]
     except BaseException as exc:
         for pid, _ in children:
             try:
@@ -155,8 +243,6 @@ def fork_map(fn: Callable, items: Sequence, *, jobs: int | None = None) -> list:
     if answers is None:  # fewer processes than asked could start: the plain loop
         return [fn(item) for item in items]
     out: list = [None] * len(items)
-    for c, (state, value) in enumerate(answers):
-        if state != "ok":
-            raise value
-        out[c::jobs] = value
+    for c, data in enumerate(answers):
+        out[c::jobs] = _answer(data)
     return out

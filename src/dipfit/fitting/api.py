@@ -32,6 +32,7 @@ How a trial is fitted (docs/fit.md gives the measurements behind each choice):
 
 from __future__ import annotations
 
+import contextlib
 import time
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
@@ -40,7 +41,7 @@ import casadi as ca
 import numpy as np
 import pandas as pd
 
-from dipfit._forking import fork_map
+from dipfit._forking import background, fork_map
 from dipfit._interrupt import watching
 from dipfit._names import PASSIVE
 from dipfit.controller import GAIN_NAMES, ClosedLoop, Gains, GivenShare, Takeover
@@ -1163,23 +1164,20 @@ def fit(trial, *, steps=None, saturation: bool = True, strategy="takeover", mode
     if shared and not whole:
         raise FitError(f"shared parameters {list(shared)} need the whole-trial mode (a continuous record)")
 
-    # 1. Per-step fits, each from its predecessor's estimate (or the defaults).
-    results: list[FitResult] = []
-    guess = loop.parameter_vector()  # the body's default gains and the passive model's own fields
-    for k, step in enumerate(step_list):
-        record = Record.of_step(step, schedule)
-        step_results, problem, _ = fit_records(loop, [record], schedule=schedule, bounds=bounds, options=options,
-                                               starts=[guess[None, :]], timed_events=options.profile_events,
-                                               progress=progress)
-        schedule = _timed_schedule(schedule, step_list[: k + 1], results + step_results)
-        results.append(step_results[0])
-        if results[-1].success:
-            guess = results[-1].vector()
-        if progress is not None:
-            r = results[-1]
-            state = "ok" if r.success else "FAILED: " + r.message
-            progress(k + 1, len(step_list), f"step {r.frequency:.2f} Hz: {state} ({r.iterations} iterations, "
-                                            f"{r.seconds:.1f} s)")
+    # 1. Per-step fits, each from its predecessor's estimate (or the defaults). Without a take-over
+    # schedule the steps share nothing but that start: the later half of the chain runs in a forked
+    # process beside the first, from the defaults (measured on the 43,600-sample twin).
+    split = _chain_split(step_list) if schedule is None else None
+    with background(lambda: _step_chain(loop, step_list[split:], None, bounds, options, None, split,
+                                        len(step_list))[0]) if split else contextlib.nullcontext() as job:
+        if job is None:
+            results, schedule = _step_chain(loop, step_list, schedule, bounds, options, progress, 0, len(step_list))
+        else:
+            results, _ = _step_chain(loop, step_list[:split], None, bounds, options, progress, 0, len(step_list))
+            later = job.result()
+            for k, r in enumerate(later, start=split):
+                _report_step(progress, k, len(step_list), r)
+            results = results + later
     if options.further_starts:
         results = _with_more_starts(loop, step_list, results, schedule, bounds, options, p_ref, progress)
     schedule = _timed_schedule(schedule, step_list, results)
@@ -1242,6 +1240,41 @@ def fit(trial, *, steps=None, saturation: bool = True, strategy="takeover", mode
                                          [k == 0 for k in range(len(whole_results))])
     return GainTable(whole_results, mode="whole-trial", schedule=schedule, aic=aic, bic=bic,
                      seconds=time.perf_counter() - started, bounds=bounds, notes=notes, passive=loop.passive_name)
+
+
+def _chain_split(steps: list[Step]) -> int | None:
+    """Where a chain of independent per-step fits splits into two of about equal samples (the
+    fit's cost grows with them), or None for fewer than four steps."""
+    if len(steps) < 4:
+        return None
+    samples = np.cumsum([step.time.size for step in steps])
+    return int(np.clip(np.argmin(np.abs(samples - samples[-1] / 2)) + 1, 1, len(steps) - 1))
+
+
+def _step_chain(loop: ClosedLoop, steps: list[Step], schedule: ShareSchedule | None, bounds: Bounds,
+                options: FitOptions, progress: Progress | None, offset: int, total: int):
+    """(per-step results, schedule): each step fitted on its own from its predecessor's estimate
+    (the first from the defaults), the schedule's mode changes timed by the steps as they come;
+    ``progress`` hears of step ``offset + k`` of ``total``."""
+    results: list[FitResult] = []
+    guess = loop.parameter_vector()  # the body's default gains and the passive model's own fields
+    for k, step in enumerate(steps):
+        record = Record.of_step(step, schedule)
+        step_results, _, _ = fit_records(loop, [record], schedule=schedule, bounds=bounds, options=options,
+                                         starts=[guess[None, :]], timed_events=options.profile_events,
+                                         progress=progress)
+        schedule = _timed_schedule(schedule, steps[: k + 1], results + step_results)
+        results.append(step_results[0])
+        if results[-1].success:
+            guess = results[-1].vector()
+        _report_step(progress, offset + k, total, results[-1])
+    return results, schedule
+
+
+def _report_step(progress: Progress | None, k: int, total: int, r: FitResult) -> None:
+    if progress is not None:
+        state = "ok" if r.success else "FAILED: " + r.message
+        progress(k + 1, total, f"step {r.frequency:.2f} Hz: {state} ({r.iterations} iterations, {r.seconds:.1f} s)")
 
 
 def _timed_schedule(schedule: ShareSchedule | None, steps: list[Step], results: list[FitResult]):

@@ -299,12 +299,13 @@ def detect_steps(time: np.ndarray, target: np.ndarray, *, tolerance: float = 0.0
 
 def _check_metres(path: Path, data: pd.DataFrame, body: Body) -> None:
     """Positions in metres from the ankle: the head and the target it tracks within the subject's
-    height of the ankle (a standing body reaches no further), the CoP within a foot length. A
-    column in mm or cm (or one wild sample) lies far beyond: measured before, a trial whose
-    target_m and head_m were in mm was analysed as 200 m of sway."""
+    height of the ankle (a standing body reaches no further), the CoP within half of it (a
+    model without the saturation puts it up to 0.3 m past the toe; no person further). A column
+    in mm or cm (or one wild sample) lies far beyond: measured before, a trial whose target_m and
+    head_m were in mm was analysed as 200 m of sway."""
     limits = {"target_m": (body.height, f"the subject's height ({body.height:g} m)"),
               "head_m": (body.height, f"the subject's height ({body.height:g} m)"),
-              "cop_m": (body.foot.length, f"a foot length ({body.foot.length:.3g} m)")}
+              "cop_m": (body.height / 2, f"half the subject's height ({body.height / 2:.3g} m)")}
     for column, (limit, what) in limits.items():
         if column not in data:
             continue
