@@ -877,7 +877,7 @@ def fit_records(loop: ClosedLoop, records: list[Record], *, schedule: ShareSched
     unknown = [name for name in shared if name not in names]
     if unknown:
         raise FitError(f"shared: unknown parameters {unknown}; the parameters are {', '.join(names)}")
-    shared_index = tuple(sorted({names.index(name) for name in (*shared, *loop.passive.FITTED)}))
+    shared_index = _shared_index(loop, shared)
     p_ref = parameter_reference(loop)
     start_time = time.perf_counter()
     problem = _Problem(loop, records, schedule, shared_index, bounds, options, p_ref, timed_events)
@@ -896,6 +896,13 @@ def fit_records(loop: ClosedLoop, records: list[Record], *, schedule: ShareSched
         for r in results:
             r.starts_agreeing = 0
     return results, problem, best
+
+
+def _shared_index(loop: ClosedLoop, shared) -> tuple[int, ...]:
+    """Indices in the loop's parameter names of the parameters common to all steps: ``shared``
+    and a nonlinear passive model's fitted fields."""
+    names = loop.parameter_names
+    return tuple(sorted({names.index(name) for name in (*shared, *loop.passive.FITTED)}))
 
 
 def parameter_reference(loop: ClosedLoop) -> np.ndarray:
@@ -1174,6 +1181,9 @@ def fit(trial, *, steps=None, saturation: bool = True, strategy="takeover", mode
             results, schedule = _step_chain(loop, step_list, schedule, bounds, options, progress, 0, len(step_list))
         else:
             results, _ = _step_chain(loop, step_list[:split], None, bounds, options, progress, 0, len(step_list))
+            if whole:  # while the later chain runs: the whole trial's solver, which fit_records finds cached
+                _Problem(loop, [Record.of_steps(step_list)], None, _shared_index(loop, shared), bounds, options,
+                         parameter_reference(loop)).solver(options.damping[0])
             later = job.result()
             for k, r in enumerate(later, start=split):
                 _report_step(progress, k, len(step_list), r)
