@@ -4,6 +4,7 @@ failure raised here; nothing left running; the plain loop where forking is not s
 The forking cases run in a fresh interpreter: a test session may hold threads of its own (a
 progress bar's monitor), and then fork_map rightly runs the plain loop."""
 
+import contextlib
 import os
 import subprocess
 import sys
@@ -79,16 +80,23 @@ print("passed")
 ''')
 
 
-def test_with_another_thread_running_the_plain_loop_runs_here():
+@contextlib.contextmanager
+def another_thread():
+    """Another Python thread runs during the block (as a notebook kernel's would)."""
     stop = threading.Event()
     other = threading.Thread(target=stop.wait)
     other.start()
     try:
-        assert not can_fork()
-        assert fork_map(lambda k: os.getpid(), [0, 1, 2], jobs=2) == [os.getpid()] * 3
+        yield
     finally:
         stop.set()
         other.join()
+
+
+def test_with_another_thread_running_the_plain_loop_runs_here():
+    with another_thread():
+        assert not can_fork()
+        assert fork_map(lambda k: os.getpid(), [0, 1, 2], jobs=2) == [os.getpid()] * 3
 
 
 def test_background_runs_in_another_process_and_gives_its_answer_or_its_error():
@@ -127,15 +135,8 @@ print("passed")
 def test_background_yields_none_where_it_cannot_fork():
     from dipfit._forking import background
 
-    stop = threading.Event()
-    other = threading.Thread(target=stop.wait)
-    other.start()
-    try:
-        with background(lambda: 1) as job:
-            assert job is None
-    finally:
-        stop.set()
-        other.join()
+    with another_thread(), background(lambda: 1) as job:
+        assert job is None
 
 
 def test_the_two_chains_of_independent_step_fits_give_the_one_chains_answers():
