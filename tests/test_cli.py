@@ -164,3 +164,14 @@ def test_an_error_quoting_a_huge_value_is_cut_to_a_line_that_keeps_its_start_and
 
     assert len(line) <= MAX_LINE + 60 and line.startswith("dipfit analyze: error: t.csv: ")
     assert "characters ...]" in line
+
+
+def test_the_cut_of_a_long_line_counts_what_it_leaves_out():
+    from dipfit.cli import MAX_LINE, _one_line
+
+    text = "".join(chr(65 + k % 26) for k in range(2400))
+    line = _one_line(text)
+    head, rest = line.split(" [... ", 1)
+    count, tail = rest.split(" characters ...] ", 1)
+    assert text.startswith(head) and text.endswith(tail)
+    assert len(head) + int(count) + len(tail) == len(text) and len(line) <= MAX_LINE + 40

@@ -132,6 +132,34 @@ print("passed")
 ''')
 
 
+def test_an_interrupt_while_waiting_for_the_background_child_kills_it_at_once():
+    # Before: the wait reaped without killing, so SIGTERM to the parent alone (the command line's
+    # Terminated) came out only when the child had run its whole half of the chain.
+    _run('''
+import signal, time
+from dipfit._forking import background
+
+class Stop(KeyboardInterrupt):
+    pass
+
+def stop(signum, frame):
+    raise Stop
+
+signal.signal(signal.SIGALRM, stop)
+start = time.perf_counter()
+try:
+    with background(lambda: time.sleep(30)) as job:
+        signal.setitimer(signal.ITIMER_REAL, 0.5, 0.3)  # and again while it is being reaped
+        job.result()
+except Stop:
+    pass
+signal.setitimer(signal.ITIMER_REAL, 0)
+assert time.perf_counter() - start < 10, time.perf_counter() - start
+assert children() == set()
+print("passed")
+''')
+
+
 def test_background_yields_none_where_it_cannot_fork():
     from dipfit._forking import background
 

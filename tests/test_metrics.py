@@ -85,3 +85,13 @@ def test_a_fall_does_not_reach_back_into_the_steps_before_it(dip):
     assert list(got.frequency_hz) == [0.2, 0.3]  # the step of the fall is left out
     pd.testing.assert_frame_equal(got.reset_index(drop=True), expected.reset_index(drop=True))
     assert got.relative_phase_deg.abs().max() < 30  # the run is in phase there
+
+
+def test_a_run_that_falls_in_its_first_step_has_no_step_to_report(dip):
+    from dipfit.controller import ClosedLoop
+    from dipfit.simulation import simulate
+
+    run = simulate(ClosedLoop(dip), stepped([2.0, 0.3], periods=4, amplitude=0.5))
+    assert run.fell and run.step[-1] == 2.0
+    steps = run.steps()
+    assert len(steps) == 0 and list(steps.columns)[:2] == ["frequency_hz", "relative_phase_deg"]

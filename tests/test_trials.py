@@ -271,3 +271,12 @@ def test_angles_whose_sign_is_reversed_against_the_head_are_refused(tmp_path, re
                                                "cop_m")]), meta)
     with pytest.raises(DataError, match=r"against the head position its angles give \(correlation -(0\.9\d|1\.00)\)"):
         read_trial(path)
+
+
+def test_a_csv_whose_lines_end_in_a_lone_cr_is_read(tmp_path):
+    # Excel for Mac's "Macintosh CSV"; the line-length guard must count CR as a line break too.
+    data, meta = small_trial()
+    path = write(tmp_path, data, meta)
+    text = path.read_text()
+    path.write_bytes(text.replace("\n", "\r").encode())
+    assert len(read_trial(path).data) == len(data)

@@ -121,11 +121,15 @@ class Background:
         """
         try:
             data = read_to_end(self.fd)
-        finally:
-            self._reap(kill=False)
+        except BaseException:  # an interrupt while waiting: the child must not run on to its end
+            self._reap(kill=True)
+            raise
+        self._reap(kill=False)
         return _answer(data)
 
     def _reap(self, *, kill: bool) -> None:
+        """Kill (if asked), close the pipe and wait for the child; each step at most once, so that
+        a second interrupt inside it neither closes the descriptor twice nor leaves a zombie."""
         if self.pid is None:
             return
         if kill:
@@ -133,7 +137,9 @@ class Background:
                 os.kill(self.pid, signal.SIGKILL)
             except OSError:
                 pass
-        os.close(self.fd)
+        if self.fd >= 0:
+            fd, self.fd = self.fd, -1
+            os.close(fd)
         os.waitpid(self.pid, 0)
         self.pid = None
 

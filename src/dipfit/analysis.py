@@ -76,7 +76,9 @@ def _simulation_step_columns(result: SimulationResult, *, phi=None) -> dict[str,
         # through the record's mean and the transform's long tails (measured: 88 deg reported at
         # 0.10 Hz for a run whose angles there were in phase).
         before = np.flatnonzero(result.step != result.step[-1])
-        kept, phi = slice(0, int(before[-1]) + 1 if before.size else 0), None
+        if not before.size:  # it fell in its first step: no step to analyse
+            return {name: np.array([]) for name in STEP_COLUMNS}
+        kept, phi = slice(0, int(before[-1]) + 1), None
     steps = _step_columns(result.time[kept], result.q[kept, 0], result.q[kept, 1], result.step[kept],
                           result.phase[kept], ankle_torque=result.tau[kept, 0], hip_torque=result.tau[kept, 1],
                           cop=result.cop[kept], phi=phi)

@@ -564,8 +564,9 @@ def _one_line(text: str) -> str:
     """``text`` as one printable line: control characters (a newline or an escape sequence in a
     file's name, NUL bytes in its data) shown escaped, and at most MAX_LINE characters."""
     text = "".join(c if c.isprintable() else repr(c)[1:-1] for c in str(text))
+    head, tail = MAX_LINE * 3 // 5, MAX_LINE // 3
     if len(text) > MAX_LINE:
-        text = f"{text[: MAX_LINE * 3 // 5]} [... {len(text) - MAX_LINE + 40} characters ...] {text[-MAX_LINE // 3:]}"
+        text = f"{text[:head]} [... {len(text) - head - tail} characters ...] {text[len(text) - tail:]}"
     return text
 
 
@@ -595,9 +596,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     name = f"dipfit {args.command}"
     previous = None
+    _terminated.clear()
     if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
         previous = signal.signal(signal.SIGTERM, _raise_terminated)
-    _terminated.clear()
     try:
         try:
             return args.run(args)

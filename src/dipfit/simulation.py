@@ -252,16 +252,18 @@ def _state_jacobian(loop: ClosedLoop):
 
 @dataclass(frozen=True)
 class StiffMode:
-    """A decaying mode of the loop that an RK4 step amplifies ([`stiff_mode`][dipfit.simulation.stiff_mode])."""
+    """The decaying mode of the loop that limits an RK4 step most, where the step amplifies it
+    ([`stiff_mode`][dipfit.simulation.stiff_mode])."""
 
     rate: complex
     """The mode's eigenvalue lambda [1/s] (Re lambda < 0)."""
     time: float
-    """Where it was first met [s]."""
+    """Where it was met [s]."""
     step: float
     """The RK4 step that was tried [s]."""
     largest_step: float
-    """The largest step RK4 holds the mode with [s] (|R(h lambda)| = 1)."""
+    """The largest step RK4 holds it with [s] (|R(h lambda)| = 1): the largest that holds every
+    decaying mode at every state checked."""
 
     def __str__(self) -> str:
         mode = f"{self.rate.real:.4g}" + (f" {self.rate.imag:+.3g}j" if abs(self.rate.imag) > 1e-9 * abs(self.rate)
@@ -272,8 +274,8 @@ class StiffMode:
 
 
 def stiff_mode(loop: ClosedLoop, states: np.ndarray, inputs: np.ndarray, p: np.ndarray, h: float,
-               time: np.ndarray) -> StiffMode | None:
-    """The first decaying mode of the loop that an RK4 step of ``h`` amplifies along a run, or None.
+               time: np.ndarray, *, every_state: bool = True) -> StiffMode | None:
+    """The decaying mode of the loop that an RK4 step of ``h`` amplifies most along a run, or None.
 
     The closed loop is linearised at the given states; a mode that decays (Re lambda < 0) but
     that RK4 amplifies (|R(h lambda)| > 1, [`rk4_gain`][dipfit.simulation.rk4_gain]) grows
@@ -296,12 +298,17 @@ def stiff_mode(loop: ClosedLoop, states: np.ndarray, inputs: np.ndarray, p: np.n
         The RK4 step [s].
     time : numpy.ndarray (M,)
         The states' times [s].
+    every_state : bool
+        Take the limiting mode over every state (default: a fit's nodes, which follow the data),
+        or only up to the first state where the step amplifies a mode (a simulated run, whose
+        later states the numerical growth has made).
 
     Returns
     -------
     StiffMode or None
-        The fastest such mode at the first state where one is met (its ``str`` is a sentence
-        for a message), or None when RK4 holds every decaying mode.
+        The decaying mode that limits the step most over all the states (the smallest largest
+        stable step; its ``str`` is a sentence for a message), or None when the step holds
+        every decaying mode at every state.
     """
     finite = np.all(np.isfinite(states), axis=0) & np.all(np.isfinite(inputs), axis=0)
     if not finite.any():
@@ -312,17 +319,25 @@ def stiff_mode(loop: ClosedLoop, states: np.ndarray, inputs: np.ndarray, p: np.n
     ok = np.all(np.isfinite(jac), axis=(1, 2))
     if not ok.any():
         return None
-    lam = np.linalg.eigvals(jac[ok])
-    gain = np.where(lam.real < 0, rk4_gain(h * lam), 0.0)
-    if not np.any(gain > 1.0):
-        return None
-    k = int(np.argmax(np.any(gain > 1.0, axis=1)))  # the first state where the step amplifies a mode
-    fastest = complex(lam[k, np.argmax(np.where(gain[k] > 1.0, np.abs(lam[k]), 0.0))])
-    lo, hi = 0.0, h  # the largest stable step for that mode: |R(h lambda)| = 1, by bisection
+    lam = np.linalg.eigvals(jac[ok])  # (states, modes)
+    decaying = lam.real < 0
+    # The largest stable step of every decaying mode, |R(h lambda)| = 1, by bisection on all at
+    # once: each ray from 0 into the left half-plane leaves RK4's stability region once, at
+    # |h lambda| between 2.6 and 3 (2.785 on the real axis).
+    size = np.where(decaying, np.abs(lam), 1.0)
+    lo, hi = np.zeros(lam.shape), 3.0 / size
     for _ in range(60):
         mid = (lo + hi) / 2
-        lo, hi = (mid, hi) if rk4_gain(mid * fastest) <= 1.0 else (lo, mid)
-    return StiffMode(rate=fastest, time=float(time[ok][k]), step=h, largest_step=lo)
+        stable = rk4_gain(mid * lam) <= 1.0
+        lo, hi = np.where(stable, mid, lo), np.where(stable, hi, mid)
+    largest = np.where(decaying, lo, np.inf)
+    amplified = np.flatnonzero(np.any(h > largest, axis=1))
+    if not amplified.size:
+        return None
+    if not every_state:  # a run's states after the first amplified mode are the artefact's own
+        largest = largest[: amplified[0] + 1]
+    k, i = np.unravel_index(np.argmin(largest), largest.shape)
+    return StiffMode(rate=complex(lam[k, i]), time=float(time[ok][k]), step=h, largest_step=float(largest[k, i]))
 
 
 @lru_cache(maxsize=16)
@@ -482,7 +497,7 @@ class Simulation:
         if n < self.n:  # it fell: every sample of the seconds before
             every = np.union1d(every, np.arange(max(0, n - round(FALL_WINDOW_S / self.dt)), n))
         verdict = stiff_mode(loop, states[:, every], self.stages[every, :4].T, loop.parameter_vector(gains),
-                             self.dt / self.substeps, time[every])
+                             self.dt / self.substeps, time[every], every_state=False)
         outputs = loop.unpack_outputs(samples)
         return SimulationResult(
             time=time,

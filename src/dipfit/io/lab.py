@@ -142,17 +142,23 @@ def _check_replaceable(out: Path) -> None:
     (measured before: ``--out mine.csv`` replaced a user's mine.csv and mine.json)."""
     import json
 
-    from dipfit._files import read_bytes
+    from dipfit._files import read_bytes, require_file
 
     sidecar = out.with_suffix(".json")
     for path, kind in ((out, "CSV"), (sidecar, "JSON")):
         if not os.path.lexists(path):
             continue
         try:
-            data = read_bytes(path, what=f"trial {kind}", limit=50_000_000 if kind == "CSV" else 1_000_000)
+            if kind == "CSV":  # its header line is enough, whatever the trial's length
+                with open(require_file(path, what="trial CSV"), "rb") as handle:
+                    data = handle.read(65536)
+            else:
+                data = read_bytes(path, what="trial JSON", limit=1_000_000)
         except DataError as exc:
-            raise DataError(f"{exc}; dipfit import replaces only a trial it could have written: choose another "
+            raise DataError(f"{exc}; dipfit import replaces only a trial (a previous import's): choose another "
                             "--out") from None
+        except OSError as exc:
+            raise DataError(f"{path}: cannot read ({exc.strerror}); choose another --out") from None
         if kind == "CSV":
             first = data.lstrip(b"\xef\xbb\xbf").split(b"\n", 1)[0].strip()
             ours = first.split(b",")[0].strip() == b"time_s"

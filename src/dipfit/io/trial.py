@@ -452,13 +452,19 @@ def _read_table(path: Path) -> pd.DataFrame:
     """The CSV as a DataFrame of text and numbers, its dialect detected from the header line:
     the separator that yields the most known column names, a decimal comma if the values use one."""
     raw = read_bytes(path, what="trial CSV", limit=MAX_TRIAL_BYTES)
-    breaks = np.flatnonzero(np.frombuffer(raw, np.uint8) == 10)
+    codes = np.frombuffer(raw, np.uint8)
+    newlines = np.flatnonzero(codes == 10)
+    # A line ends at LF, CR LF or a lone CR (a "Macintosh CSV"); in UTF-16 or UTF-32 the bytes of
+    # a line break are the same, with zero bytes beside them.
+    breaks = np.flatnonzero((codes == 10) | (codes == 13))
     longest = int(np.max(np.diff(np.concatenate([[-1], breaks, [len(raw)]])))) - 1
+    if newlines.size == 0:  # lone CRs
+        newlines = breaks
     if longest > MAX_LINE_BYTES:  # pandas would hold gigabytes for one such line (measured: 12.9 GB for 200 MB)
         raise DataError(f"{path}: a line of {longest:,} bytes; a trial's lines are its header and one row a sample "
                         f"(at most {MAX_LINE_BYTES:,} bytes): is this a CSV of samples?")
-    if breaks.size > MAX_SAMPLES + 1:
-        raise DataError(f"{path}: {breaks.size:,} lines, more than the {MAX_SAMPLES:,} samples a trial may hold "
+    if newlines.size > MAX_SAMPLES + 1:
+        raise DataError(f"{path}: {newlines.size:,} lines, more than the {MAX_SAMPLES:,} samples a trial may hold "
                         "(the paper's protocol is 43,600 at 100 Hz); cut the file to the trial")
     text = decode_text(raw, path)
     lines = [line for line in text.splitlines() if line.strip()]
