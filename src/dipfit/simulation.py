@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING
 import casadi as ca
 import numpy as np
 
-from dipfit._compile import rollout
+from dipfit._compile import compiled_all, rollout
 from dipfit.controller import ClosedLoop, Gains
 from dipfit.errors import UsageError
 from dipfit.protocols import Protocol
@@ -244,10 +244,12 @@ FALL_WINDOW_S = 3.0
 
 @lru_cache(maxsize=16)
 def _state_jacobian(loop: ClosedLoop):
-    """d dx / d x of the closed loop, mapped over columns: (x (n_x, M), r (4, M), p) -> (n_x, n_x M)."""
+    """d dx / d x of the closed loop at one state, (x, r, p) -> (n_x, n_x), compiled (cached on
+    disk like the integrator): in CasADi's virtual machine it took 45 of a stepped run's 240 ms,
+    compiled about 2 ms (the same numbers)."""
     x, r, p = ca.SX.sym("x", loop.n_states), ca.SX.sym("r", loop.ode_fn.size1_in(1)), ca.SX.sym("p", loop.n_params)
     one = ca.Function("state_jacobian", [x, r, p], [ca.jacobian(loop.ode_fn(x, r, p), x)])
-    return one
+    return compiled_all([one], "state_jacobian", flags=("-O1",))[0]
 
 
 @dataclass(frozen=True)
@@ -321,6 +323,8 @@ def stiff_mode(loop: ClosedLoop, states: np.ndarray, inputs: np.ndarray, p: np.n
         return None
     lam = np.linalg.eigvals(jac[ok])  # (states, modes)
     decaying = lam.real < 0
+    if not np.any(np.where(decaying, rk4_gain(h * lam), 0.0) > 1.0):
+        return None  # the step holds every decaying mode: no bound to find (the usual case)
     # The largest stable step of every decaying mode, |R(h lambda)| = 1, by bisection on all at
     # once: each ray from 0 into the left half-plane leaves RK4's stability region once, at
     # |h lambda| between 2.6 and 3 (2.785 on the real axis).
