@@ -282,7 +282,9 @@ def _study_command(args: argparse.Namespace) -> int:
             with _progress("cohort") as progress:
                 table = STUDIES["cohort"](staging, work=Path(args.out), trials=args.trials, quick=args.quick,
                                           jobs=args.jobs, scheduler=args.scheduler, progress=progress)
-        if not table.success.astype(str).str.lower().eq("true").any():  # as dipfit fit: exit 1, the reasons kept
+        from dipfit.studies.cohort import fitted
+
+        if not fitted(table).any():  # as dipfit fit: exit 1, the reasons kept
             print(f"dipfit study cohort: no step of the {table.subject.nunique()} trials was fitted; "
                   f"{args.out}/cohort_gains.csv gives each trial's reason", file=sys.stderr)
             return 1

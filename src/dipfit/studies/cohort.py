@@ -217,6 +217,23 @@ def fit_subject(trial_path: str | Path, results: str | Path, saturation: bool = 
     return state
 
 
+def fitted(table: pd.DataFrame) -> pd.Series:
+    """The rows of a cohort's gains table that are fitted steps (``success`` read back from the
+    per-trial CSVs: a bool, or its text where a failed trial's record made the column text).
+
+    Parameters
+    ----------
+    table : pandas.DataFrame
+        ``cohort_gains.csv``'s rows.
+
+    Returns
+    -------
+    pandas.Series of bool
+        True where the step was fitted.
+    """
+    return table.success.astype(str).str.lower().eq("true")
+
+
 def study_cohort(out: str | Path, *, trials: str | Path | None = None, quick: bool = False, jobs: int = 1,
                  scheduler: str | None = None, saturation: bool = False, progress: Progress | None = None,
                  work: str | Path | None = None) -> pd.DataFrame:
@@ -309,7 +326,7 @@ def study_cohort(out: str | Path, *, trials: str | Path | None = None, quick: bo
     write_table(table, out / "cohort_gains.csv")
     from dipfit.controller import GAIN_NAMES
 
-    ok = table[table.success.astype(str).str.lower().eq("true")]
+    ok = table[fitted(table)]
     # Where no trial was fitted (every file refused, every step failed) the records hold no gain
     # columns: the summary and the figure are empty, and the table says why for each trial.
     ok = ok.reindex(columns=list(dict.fromkeys([*ok.columns, "subject", "frequency_hz", *GAIN_NAMES])))
