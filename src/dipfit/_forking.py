@@ -37,10 +37,6 @@ def can_fork() -> bool:
     return sys.platform.startswith("linux") and hasattr(os, "fork") and threading.active_count() == 1
 
 
-class _NoFork(Exception):
-    """Not every child could be forked."""
-
-
 def fork() -> int:
     """``os.fork()``, without the warning Python 3.12+ gives in a process with threads: the only
     other threads here are OpenBLAS's, which it stops before a fork (pthread_atfork) and restarts.
@@ -98,13 +94,6 @@ def _child(work: Callable, read_fd: int, write_fd: int) -> None:
         os._exit(code)
 
 
-def _answer(data: bytes):
-    state, value = pickle.loads(data) if data else ("failed", RuntimeError("a forked process died"))
-    if state != "ok":
-        raise value
-    return value
-
-
 class Background:
     """``fn()`` running in a forked child ([`background`][dipfit._forking.background])."""
 
@@ -125,7 +114,10 @@ class Background:
             self._reap(kill=True)
             raise
         self._reap(kill=False)
-        return _answer(data)
+        state, value = pickle.loads(data) if data else ("failed", RuntimeError("a forked process died"))
+        if state != "ok":
+            raise value
+        return value
 
     def _reap(self, *, kill: bool) -> None:
         """Kill (if asked), close the pipe and wait for the child; each step at most once, so that
@@ -162,29 +154,30 @@ def background(fn: Callable) -> Iterator[Background | None]:
     Background or None
         The running child, or None.
     """
-    if processes() < 2 or not can_fork():
-        yield None
-        return
-    try:
-        read_fd, write_fd = os.pipe()
-    except OSError:
-        yield None
-        return
-    try:
-        pid = fork()
-    except OSError:
-        os.close(read_fd)
-        os.close(write_fd)
-        yield None
-        return
-    if pid == 0:
-        _child(fn, read_fd, write_fd)
-    os.close(write_fd)
-    job = Background(pid, read_fd)
+    job = _start(fn) if processes() >= 2 and can_fork() else None
     try:
         yield job
     finally:
-        job._reap(kill=True)
+        if job is not None:
+            job._reap(kill=True)
+
+
+def _start(fn: Callable) -> Background | None:
+    """A forked child running ``fn()``, or None where no pipe or process could be made."""
+    try:
+        read_fd, write_fd = os.pipe()
+    except OSError:  # no descriptors left
+        return None
+    try:
+        pid = fork()
+    except OSError:  # no process or memory to fork with
+        os.close(read_fd)
+        os.close(write_fd)
+        return None
+    if pid == 0:
+        _child(fn, read_fd, write_fd)
+    os.close(write_fd)
+    return Background(pid, read_fd)
 
 
 def fork_map(fn: Callable, items: Sequence, *, jobs: int | None = None) -> list:
@@ -212,43 +205,20 @@ def fork_map(fn: Callable, items: Sequence, *, jobs: int | None = None) -> list:
     jobs = min(jobs or processes(), len(items))
     if jobs < 2 or not can_fork():
         return [fn(item) for item in items]
-    children: list[tuple[int, int]] = []
+    children: list[Background] = []
     try:
         for c in range(jobs):
-            try:
-                read_fd, write_fd = os.pipe()
-            except OSError:  # no descriptors left: the plain loop
+            share = items[c::jobs]  # the child: its share of the items, then its answer, then exit
+            child = _start(lambda share=share: [fn(item) for item in share])
+            if child is None:  # fewer processes than asked could start: the plain loop
                 break
-            try:
-                pid = fork()
-            except OSError:  # no process or memory to fork with: the plain loop
-                os.close(read_fd)
-                os.close(write_fd)
-                break
-            if pid == 0:  # the child: its share of the items, then its answer, then exit
-                share = items[c::jobs]
-                _child(lambda share=share: [fn(item) for item in share], read_fd, write_fd)
-            os.close(write_fd)
-            children.append((pid, read_fd))
-        if len(children) < jobs:
-            raise _NoFork
-        answers = [read_to_end(fd) for _pid, fd in children]
-    except BaseException as exc:
-        for pid, _ in children:
-            try:
-                os.kill(pid, signal.SIGKILL)
-            except OSError:
-                pass
-        if not isinstance(exc, _NoFork):
-            raise
-        answers = None
+            children.append(child)
+        if len(children) == jobs:
+            out: list = [None] * len(items)
+            for c, child in enumerate(children):  # a failure is raised in the order of the items
+                out[c::jobs] = child.result()
+            return out
     finally:
-        for pid, fd in children:
-            os.close(fd)
-            os.waitpid(pid, 0)
-    if answers is None:  # fewer processes than asked could start: the plain loop
-        return [fn(item) for item in items]
-    out: list = [None] * len(items)
-    for c, data in enumerate(answers):
-        out[c::jobs] = _answer(data)
-    return out
+        for child in children:  # the rest killed and reaped, whatever happened
+            child._reap(kill=True)
+    return [fn(item) for item in items]
