@@ -222,3 +222,14 @@ def test_import_replaces_its_own_trial_but_never_a_users_file(tmp_path, capsys):
         assert (tmp_path / mine).read_text() == "precious\n"
     assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(("mine", "notes"))) == ["mine.csv",
                                                                                                  "notes.json"]
+
+
+def test_a_refused_import_leaves_no_folder_it_made(tmp_path, capsys):
+    # The trial is refused after the lab file is read (its frames too few to be usable): the
+    # folders made for --out must go with it (an empty one was left before).
+    c3d, _, _ = lab_file(tmp_path, reference(steps=(0.3,)))
+    out = tmp_path / "new" / "deeper" / "t.csv"
+    status = main(["import", str(c3d), "--out", str(out), "--subject", str(subject_file(tmp_path)),
+                   "--target", "TARGET", "--frames", "0:5"])
+    assert status == 2 and "would not be usable" in capsys.readouterr().err
+    assert not (tmp_path / "new").exists()

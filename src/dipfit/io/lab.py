@@ -16,6 +16,7 @@ left out of the trial, with a note naming the frames to choose to keep it.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import uuid
 from collections.abc import Mapping
@@ -245,6 +246,7 @@ def import_trial(source: str | Path, out: str | Path, *, subject, target: str | 
 
     _check_replaceable(out)
     staging = out.with_name(f".{out.stem}.importing-{uuid.uuid4().hex[:8]}.csv")
+    made = [p for p in (out.parent, *out.parent.parents) if not p.exists()]  # folders this import creates
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
         write_trial(staging, trial, subject=entry, sampling_rate=recording.rate_hz, source=description, body=body)
@@ -261,4 +263,8 @@ def import_trial(source: str | Path, out: str | Path, *, subject, target: str | 
     finally:
         for leftover in (staging, staging.with_suffix(".json")):
             leftover.unlink(missing_ok=True)
+        if not out.exists():  # refused: the folders made for it go too (an empty one was left)
+            for folder in made:
+                with contextlib.suppress(OSError):
+                    folder.rmdir()  # only if empty
     return ImportResult(out, recording, tuple(columns), tuple(notes))
