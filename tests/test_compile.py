@@ -141,3 +141,22 @@ def test_without_a_compiler_everything_runs_in_the_virtual_machine(cache, monkey
     states, _ = _compile.rollout(small_step(0.5))(np.zeros(2), stages, np.array([1.0]))
     np.testing.assert_allclose(states, expected(0.5, [0, 0], stages, [1.0])[0])
     assert not cache.exists()
+
+
+def test_evaluate_gives_the_ordinary_calls_outputs_and_falls_back_where_it_must():
+    # evaluate writes the outputs in place through CasADi's FunctionBuffer: the same numbers as
+    # the ordinary call, with a mapped input given once (repeated as CasADi repeats it), a
+    # single-output function, and the ordinary call for a sparse output or a scalar input.
+    step = small_step(0.1)
+    mapped = step.map(7)
+    rng = np.random.default_rng(0)
+    x, r, p = rng.normal(size=(2, 7)), rng.normal(size=(2, 7)), rng.normal(size=(1, 1))
+    for ours, theirs in zip(_compile.evaluate(mapped, x, r, p), mapped(x, r, p), strict=True):
+        assert ours.shape == theirs.shape and np.array_equal(ours, np.array(theirs))
+    states = _compile.evaluate(step.mapaccum(7), x[:, 0], r, p)[0]  # a 1-D initial state
+    np.testing.assert_array_equal(states, np.array(step.mapaccum(7)(x[:, 0], r, p)[0]))
+    y = ca.MX.sym("y", 3)
+    sparse = ca.Function("sparse", [y], [ca.diag(y)])  # one output
+    assert not sparse.sparsity_out(0).is_dense()
+    np.testing.assert_array_equal(_compile.evaluate(sparse, [1.0, 2.0, 3.0])[0], np.diag([1.0, 2.0, 3.0]))
+    np.testing.assert_array_equal(_compile.evaluate(step, 1.0, r[:, 0], p)[0], np.array(step(1.0, r[:, 0], p)[0]))

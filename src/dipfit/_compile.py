@@ -30,12 +30,13 @@ import subprocess
 import tempfile
 import warnings
 from collections.abc import Callable
+from functools import lru_cache
 from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
-__all__ = ["cache_dir", "cache_info", "clear_cache", "compiled", "compiled_all", "rollout"]
+__all__ = ["cache_dir", "cache_info", "clear_cache", "compiled", "compiled_all", "evaluate", "mapped", "rollout"]
 
 _warned = False
 
@@ -249,3 +250,60 @@ def rollout(step: ca.Function) -> Callable[[np.ndarray, np.ndarray, np.ndarray],
         return states, outputs
 
     return run
+
+
+def evaluate(fun: ca.Function, *args) -> tuple[np.ndarray, ...]:
+    """``fun``'s outputs for NumPy inputs, each a dense array of the output's shape.
+
+    The call goes through CasADi's ``FunctionBuffer``: the inputs are read and the outputs
+    written in place, with no DM on either side. Converting a DM to NumPy goes element by element
+    through Python: a 4 x 3,200 output takes 1.9 ms by ``np.array(fun(x))`` against 0.01 ms here
+    (measured), the difference that dominated the profile check's runs. A function with a sparse
+    input or output, an input of another size, or a CasADi without the buffer (older than 3.7)
+    is called the ordinary way.
+    """
+    global _buffer_works
+    dense = all(fun.sparsity_in(i).is_dense() for i in range(fun.n_in())) and all(
+        fun.sparsity_out(i).is_dense() for i in range(fun.n_out()))
+    flat = [_column_major(np.asarray(a, dtype=float), fun.size1_in(i), fun.size2_in(i))
+            for i, a in enumerate(args[: fun.n_in()])]
+    if _buffer_works and dense and len(flat) == fun.n_in() and all(f is not None for f in flat):
+        outs = [np.empty(fun.nnz_out(i)) for i in range(fun.n_out())]
+        try:
+            buffer, trigger = fun.buffer()
+            for i, f in enumerate(flat):
+                buffer.set_arg(i, memoryview(f))
+            for i, out in enumerate(outs):
+                buffer.set_res(i, memoryview(out))
+        except (AttributeError, TypeError, NotImplementedError):
+            _buffer_works = False  # this CasADi binds buffers otherwise (or not at all)
+        else:
+            trigger()
+            if buffer.ret():
+                raise RuntimeError(f"the evaluation of {fun.name()} failed (status {buffer.ret()})")
+            return tuple(out.reshape(fun.size1_out(i), fun.size2_out(i), order="F") for i, out in enumerate(outs))
+    result = fun(*args)
+    return tuple(np.array(out) for out in (result if isinstance(result, (tuple, list)) else (result,)))
+
+
+def _column_major(a: np.ndarray, rows: int, cols: int) -> np.ndarray | None:
+    """``a``'s values in the column-major order of a dense (rows, cols) input, repeated side by
+    side where it has a divisor of ``cols`` columns (as CasADi repeats a mapped input), or None."""
+    if a.ndim < 2:
+        a = a.reshape(-1, 1) if a.size == rows else a.reshape(1, -1)
+    if a.ndim != 2 or a.shape[0] != rows or a.shape[1] == 0 or cols % a.shape[1]:
+        return None
+    if a.shape[1] != cols:
+        a = np.tile(a, (1, cols // a.shape[1]))
+    return np.ascontiguousarray(a.ravel(order="F"))
+
+
+_buffer_works = True
+
+
+@lru_cache(maxsize=64)
+def mapped(fun: ca.Function, n: int, parallelization: str = "serial", threads: int = 1) -> ca.Function:
+    """``fun.map(n, parallelization, threads)``, kept: building a map takes about 10 ms, and a fit
+    maps the same block over the same step's intervals several times (its fit, the whole trial's
+    assessment, the profile check)."""
+    return fun.map(n, parallelization, threads) if parallelization == "thread" else fun.map(n, parallelization)

@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING
 import casadi as ca
 import numpy as np
 
-from dipfit._compile import compiled_all, rollout
+from dipfit._compile import compiled_all, evaluate, mapped, rollout
 from dipfit.controller import ClosedLoop, Gains
 from dipfit.errors import UsageError
 from dipfit.protocols import Protocol
@@ -317,7 +317,7 @@ def stiff_mode(loop: ClosedLoop, states: np.ndarray, inputs: np.ndarray, p: np.n
         return None
     states, inputs, time = states[:, finite], inputs[:, finite], np.asarray(time)[finite]
     m, n_x = states.shape[1], states.shape[0]
-    jac = np.array(_state_jacobian(loop).map(m)(states, inputs, p)).reshape(n_x, m, n_x).transpose(1, 0, 2)
+    jac = evaluate(mapped(_state_jacobian(loop), m), states, inputs, p)[0].reshape(n_x, m, n_x).transpose(1, 0, 2)
     ok = np.all(np.isfinite(jac), axis=(1, 2))
     if not ok.any():
         return None

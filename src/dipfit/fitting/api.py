@@ -41,6 +41,7 @@ import casadi as ca
 import numpy as np
 import pandas as pd
 
+from dipfit._compile import evaluate
 from dipfit._forking import background, fork_map
 from dipfit._interrupt import watching
 from dipfit._names import PASSIVE
@@ -725,7 +726,7 @@ def _probe_angles(loop: ClosedLoop, record: Record, inputs: np.ndarray, x0: np.n
     angles[0] = x0[0:2]
     x = np.asarray(x0, float)
     for c in range(chunks):
-        states = np.array(step(x, padded[c * PROBE_CHUNK : (c + 1) * PROBE_CHUNK].T, s))
+        states = evaluate(step, x, padded[c * PROBE_CHUNK : (c + 1) * PROBE_CHUNK].T, s)[0]
         states = states.reshape(loop.n_states, PROBE_CHUNK, runs)
         first, last = 1 + c * PROBE_CHUNK, min(1 + (c + 1) * PROBE_CHUNK, n)
         angles[first:last] = states[0:2, : last - first].transpose(1, 0, 2)

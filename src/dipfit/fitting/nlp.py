@@ -31,7 +31,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from dipfit._compile import compiled_all
+from dipfit._compile import compiled_all, evaluate, mapped
 from dipfit.controller import ClosedLoop
 from dipfit.fitting.problem import Record
 from dipfit.simulation import rk4
@@ -527,7 +527,7 @@ def rollout(loop: ClosedLoop, record: Record, inputs: np.ndarray, x0: np.ndarray
     """
     phi, _ = blocks(loop, record.dt, p_ref)
     s = np.asarray(s_per_step)[record.interval_step].T
-    states = np.array(phi.mapaccum(record.n - 1)(x0, inputs.T, s))
+    states = evaluate(phi.mapaccum(record.n - 1), x0, inputs.T, s)[0]
     return np.hstack([np.asarray(x0, float)[:, None], states])
 
 
@@ -607,8 +607,8 @@ def interval_blocks(loop: ClosedLoop, dt: float, p_ref: tuple[float, ...], state
     """
     _, jphi = blocks(loop, dt, p_ref)
     nx, m = loop.n_states, states.shape[1] - 1
-    _, jac_blocks = jphi.map(m, "thread", THREADS)(states[:, :-1], inputs.T, s_per_interval)
-    return np.array(jac_blocks).reshape(nx, m, block_width(loop)).transpose(1, 0, 2)
+    _, jac_blocks = evaluate(mapped(jphi, m, "thread", THREADS), states[:, :-1], inputs.T, s_per_interval)
+    return jac_blocks.reshape(nx, m, block_width(loop)).transpose(1, 0, 2)
 
 
 def sensitivity(loop: ClosedLoop, record: Record, inputs: np.ndarray, nodes: np.ndarray, s_per_step: np.ndarray,
