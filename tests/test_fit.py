@@ -191,6 +191,44 @@ def test_the_profile_checks_runs_are_the_fits_single_shooting(saturated_trial):
         np.testing.assert_allclose(runs[:, :, m], alone[0:2].T, rtol=0, atol=1e-12)
 
 
+def test_the_nlps_assembled_derivatives_are_casadis_automatic_ones(saturated_trial):
+    # nlp.solver assembles the constraint Jacobian by hand from the compiled per-interval blocks
+    # (node, parameter and event columns gathered into one sparse matrix) and the cost's gradient
+    # by hand. Both against CasADi's own differentiation of the same cost and constraints, on a
+    # two-step record with a shared parameter and a timed mode change, at a point off the optimum.
+    import casadi as ca
+
+    from dipfit.fitting import api
+    from dipfit.fitting.problem import Record
+
+    trial = saturated_trial[0]
+    options = FitOptions()
+    loop = api._fitting_loop(trial.body, saturation=True, strategy="takeover", bos="functional", options=options)
+    schedule = estimate_schedule(trial.time, trial.data[["ankle_rad", "hip_rad"]].to_numpy(),
+                                 trial.data.frequency_hz.to_numpy())
+    record = Record.of_steps(trial.fit_steps([0.3, 0.45]), schedule)
+    p_ref = api.parameter_reference(loop)
+    problem = api._Problem(loop, [record], schedule, api._shared_index(loop, ("damping_hip",)),
+                           Bounds.physiological(trial.body), options, p_ref)
+    assert len(problem.events) == 1  # the take-over's onset is timed inside the 0.45 Hz step
+    rng = np.random.default_rng(5)
+    w = problem.initial_w(rng.uniform(0.8, 1.2, (2, len(p_ref))))
+    w = np.clip(w + 1e-3 * rng.standard_normal(w.size), problem.lbw, problem.ubw)
+    w[problem.layout.events] = 0.4
+    solver = problem.solver(options.damping[0])
+    g_of, jac_of, grad_of, f_of = (solver.get_function(name) for name in
+                                   ("nlp_g", "nlp_jac_g", "nlp_grad_f", "nlp_f"))
+    x, p = ca.MX.sym("x", w.size), ca.MX.sym("p", problem.data.size)
+    automatic = ca.Function("automatic", [x, p], [ca.jacobian(g_of(x, p), x), ca.gradient(f_of(x, p), x)])
+    jac_auto, grad_auto = automatic(w, problem.data)
+    g_lin, jac = jac_of(w, problem.data)
+    jac, jac_auto = jac.sparse(), jac_auto.sparse()
+    assert jac.nnz == jac_auto.nnz and abs(jac[:, problem.layout.events]).max() > 0
+    assert abs(jac - jac_auto).max() <= 1e-12 * abs(jac_auto).max()
+    np.testing.assert_allclose(np.array(g_lin), np.array(g_of(w, problem.data)), rtol=0, atol=1e-14)
+    np.testing.assert_allclose(np.array(grad_of(w, problem.data)[1]), np.array(grad_auto), rtol=1e-12, atol=1e-9)
+
+
 def test_the_mode_change_is_timed_from_the_data(saturated_trial):
     # The share of the task handed to the hip is the controller's hidden state: its mode change is
     # seen in the angles' coordination, then timed by the NLP to within a few samples.

@@ -366,7 +366,10 @@ def solver(loop: ClosedLoop, dt: float, p_ref: tuple[float, ...], sizes: tuple[i
     w = ca.MX.sym("w", lay.size)
     data = ca.MX.sym("data", sum(2 * n + ni3 * (n - 1) for n in sizes))
     f, grad = 0, ca.MX.zeros(lay.size)
-    g, g_lin, jac_rows, jac_cols, jac_values, diagonal = [], [], [], [], [], []
+    g, g_lin, jac_rows, jac_cols, diagonal = [], [], [], [], []
+    # The Jacobian's nonzeros are gathered once from these sources (the blocks of each record, the
+    # -1 of the continuity constraints, the events' columns): ``gathers`` index their concatenation.
+    sources, gathers, source_size = [ca.MX(ca.DM([-1.0]))], [], 1
     row0, data0 = 0, 0
     for b, (n, record_runs) in enumerate(zip(sizes, runs, strict=True)):
         m = n - 1
@@ -412,7 +415,9 @@ def solver(loop: ClosedLoop, dt: float, p_ref: tuple[float, ...], sizes: tuple[i
         cols = np.where(cc < NX, x0 + jj * NX + cc, param_cols[jj, np.clip(cc - NX, 0, npar - 1)])
         jac_rows += [row0 + (jj * NX + ii).ravel(), row0 + np.arange(NX * m)]
         jac_cols += [cols.ravel(), x0 + NX + np.arange(NX * m)]
-        jac_values += [ca.vec(jac_blocks)[index.tolist()], -ca.MX.ones(NX * m)]
+        sources.append(ca.vec(jac_blocks))
+        gathers += [source_size + index, np.zeros(NX * m, int)]
+        source_size += NX * nz * m
         for e, spec, slope in slopes:  # d g / d u = C_j (d share / d u at the stages)
             count = spec.end - spec.first
             picks = [(j * nz + NX + npar + k) * NX + i for j in range(spec.first, spec.end) for i in range(NX)
@@ -423,7 +428,9 @@ def solver(loop: ClosedLoop, dt: float, p_ref: tuple[float, ...], sizes: tuple[i
             value = ca.sum1(c_values * ca.mtimes(slope, spread))  # 1 x (NX count)
             jac_rows.append(row0 + spec.first * NX + np.arange(NX * count))
             jac_cols.append(np.full(NX * count, lay.events[e]))
-            jac_values.append(value.T)
+            sources.append(value.T)
+            gathers.append(source_size + np.arange(NX * count))
+            source_size += NX * count
         row0 += NX * m
         diagonal.append(x0 + (np.arange(n)[:, None] * NX + np.arange(2)[None, :]).ravel())
     ng = row0
@@ -433,7 +440,7 @@ def solver(loop: ClosedLoop, dt: float, p_ref: tuple[float, ...], sizes: tuple[i
     order = np.lexsort((rows, cols))
     colind = np.searchsorted(cols[order], np.arange(lay.size + 1))
     sparsity = ca.Sparsity(ng, lay.size, colind.tolist(), rows[order].tolist())
-    jac = ca.MX(sparsity, ca.vertcat(*jac_values)[order.tolist()])
+    jac = ca.MX(sparsity, ca.vertcat(*sources)[np.concatenate(gathers)[order].tolist()])
     jac_g = ca.Function("nlp_jac_g", [w, data], [ca.vertcat(*g_lin), jac], ["x", "p"], ["g", "jac_g_x"])
 
     lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", ng)
