@@ -116,10 +116,11 @@ def covariance(jacobian: np.ndarray, residual: np.ndarray, free: np.ndarray, *,
     sigma2 = float(residual @ residual / max(n_obs - k, 1))
     if k == 0 or not np.all(np.isfinite(jacobian[:, free])):
         return cov, sigma2, undetermined
-    jf = jacobian[:, free]
+    jf = jacobian if free.all() else jacobian[:, free]
     scale = np.linalg.norm(jf, axis=0)
     scale[scale == 0] = 1.0
-    info = (jf / scale).T @ (jf / scale)
+    js = jf / scale  # the columns scaled once: a whole trial's Jacobian is 87,200 x 100
+    info = js.T @ js
     values, vectors = np.linalg.eigh(info)
     top = max(values[-1], np.finfo(float).tiny)
     null = values < RANK_TOLERANCE * top
@@ -129,7 +130,7 @@ def covariance(jacobian: np.ndarray, residual: np.ndarray, free: np.ndarray, *,
     if noise_variance is None:
         cov_free = sigma2 * inverse / np.outer(scale, scale)
     else:
-        weighted = (jf / scale) * np.sqrt(np.asarray(noise_variance, float))[:, None]
+        weighted = js * np.sqrt(np.asarray(noise_variance, float))[:, None]
         cov_free = inverse @ (weighted.T @ weighted) @ inverse / np.outer(scale, scale)
     cov_free[bad, :] = np.nan
     cov_free[:, bad] = np.nan
