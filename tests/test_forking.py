@@ -10,6 +10,7 @@ import subprocess
 import sys
 import threading
 
+import numpy as np
 import pytest
 
 from dipfit._forking import can_fork, fork_map
@@ -193,10 +194,31 @@ lines = []
 two = dp.fit(trial, saturation=False, mode="per-step", progress=lambda d, t, m: lines.append((d, t, m)))
 assert api._chain_split(trial.fit_steps()) == 2 and children() == set()
 assert [(d, t) for d, t, m in lines if m.startswith("step ")] == [(k, 4) for k in range(1, 5)]  # each, in order
-api._chain_split = lambda steps: None
+api._chain_split = lambda steps, head_start=0.0: None
 one = dp.fit(trial, saturation=False, mode="per-step")
 for a, b in zip(one.results, two.results, strict=True):
     assert a.success and b.success
     assert np.max(np.abs(a.vector() - b.vector()) / a.se) < 0.05, (a.frequency, a.vector(), b.vector())
 print("passed")
 ''')
+
+
+def test_the_chain_splits_into_equal_work_after_the_first_parts_head_start():
+    # Four equal steps split two and two; a head start worth half of all the samples leaves the
+    # first part one step; the stepped protocol's twelve steps (fewer samples each as the
+    # frequency rises) give the first part fewer of them once it first builds the whole solver.
+    from types import SimpleNamespace
+
+    from dipfit.fitting import api
+    from dipfit.protocols import stepped
+
+    def steps(sizes):
+        return [SimpleNamespace(time=np.zeros(n)) for n in sizes]
+
+    assert api._chain_split(steps([100] * 4)) == 2
+    assert api._chain_split(steps([100] * 4), head_start=0.5) == 1
+    assert api._chain_split(steps([100] * 3)) is None
+    sizes = [int(round(100 * 10 / f)) for f in stepped().frequencies]
+    even, ahead = api._chain_split(steps(sizes)), api._chain_split(steps(sizes), head_start=api.BUILD_SHARE)
+    assert 1 <= ahead < even < len(sizes)
+    assert abs(sum(sizes[:even]) - sum(sizes[even:])) <= max(sizes)

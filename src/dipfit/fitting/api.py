@@ -1173,18 +1173,20 @@ def fit(trial, *, steps=None, saturation: bool = True, strategy="takeover", mode
         raise FitError(f"shared parameters {list(shared)} need the whole-trial mode (a continuous record)")
 
     # 1. Per-step fits, each from its predecessor's estimate (or the defaults). Without a take-over
-    # schedule the steps share nothing but that start: the later half of the chain runs in a forked
-    # process beside the first, from the defaults (measured on the 43,600-sample twin).
-    split = _chain_split(step_list) if schedule is None else None
+    # schedule the steps share nothing but that start: the later part of the chain runs in a forked
+    # process beside the earlier one, from the defaults (measured on the 43,600-sample twin). The
+    # parent first builds the whole trial's solver (fit_records finds it cached), so it fits fewer
+    # steps than the child.
+    split = _chain_split(step_list, head_start=BUILD_SHARE if whole else 0.0) if schedule is None else None
     with background(lambda: _step_chain(loop, step_list[split:], None, bounds, options, None, split,
                                         len(step_list))[0]) if split else contextlib.nullcontext() as job:
         if job is None:
             results, schedule = _step_chain(loop, step_list, schedule, bounds, options, progress, 0, len(step_list))
         else:
-            results, _ = _step_chain(loop, step_list[:split], None, bounds, options, progress, 0, len(step_list))
-            if whole:  # while the later chain runs: the whole trial's solver, which fit_records finds cached
+            if whole:
                 _Problem(loop, [Record.of_steps(step_list)], None, _shared_index(loop, shared), bounds, options,
                          parameter_reference(loop)).solver(options.damping[0])
+            results, _ = _step_chain(loop, step_list[:split], None, bounds, options, progress, 0, len(step_list))
             later = job.result()
             for k, r in enumerate(later, start=split):
                 _report_step(progress, k, len(step_list), r)
@@ -1253,13 +1255,19 @@ def fit(trial, *, steps=None, saturation: bool = True, strategy="takeover", mode
                      seconds=time.perf_counter() - started, bounds=bounds, notes=notes, passive=loop.passive_name)
 
 
-def _chain_split(steps: list[Step]) -> int | None:
-    """Where a chain of independent per-step fits splits into two of about equal samples (the
-    fit's cost grows with them), or None for fewer than four steps."""
+#: The build of a whole trial's solver costs about what the per-step fits of this fraction of its
+#: samples cost (the 43,600-sample twin: 1.6 s against 10.8 s for all twelve per-step fits).
+BUILD_SHARE = 0.15
+
+
+def _chain_split(steps: list[Step], head_start: float = 0.0) -> int | None:
+    """Where a chain of independent per-step fits splits into two of about equal work (the fit's
+    cost grows with the samples), the first part's process also doing work worth ``head_start``
+    of all the samples first; None for fewer than four steps."""
     if len(steps) < 4:
         return None
     samples = np.cumsum([step.time.size for step in steps])
-    return int(np.clip(np.argmin(np.abs(samples - samples[-1] / 2)) + 1, 1, len(steps) - 1))
+    return int(np.clip(np.argmin(np.abs(samples - samples[-1] * (1 - head_start) / 2)) + 1, 1, len(steps) - 1))
 
 
 def _step_chain(loop: ClosedLoop, steps: list[Step], schedule: ShareSchedule | None, bounds: Bounds,
