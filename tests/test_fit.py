@@ -65,6 +65,20 @@ def test_twin_without_saturation(dip, frequency):
     assert np.all(np.abs(corr) <= 1.0) and np.allclose(np.diag(corr), 1.0)
 
 
+def test_the_first_multipliers_start_does_not_change_the_iterates(saturated_trial):
+    # FitOptions.ipopt_options starts the constraints' multipliers at zero instead of Ipopt's
+    # least-squares estimate: with the Gauss-Newton Hessian a full step's multipliers do not depend
+    # on their start. The saturated step of the take-over with the estimate put back: the same
+    # iterations and estimate.
+    trial = saturated_trial[0]
+    ours = fit(trial, steps=[0.45], mode="per-step").results[0]
+    estimated = fit(trial, steps=[0.45], mode="per-step",
+                    options=FitOptions(ipopt=(("constr_mult_init_max", 1000.0),))).results[0]
+    assert ours.success and estimated.success
+    assert ours.iterations == estimated.iterations
+    np.testing.assert_allclose(ours.vector(), estimated.vector(), rtol=1e-12)
+
+
 def test_standard_errors_shrink_with_frequency_for_kp_ankle(dip):
     se = {f: fit_step(twin(dip, f, saturation=False)[0], loop=ClosedLoop(dip, saturation=False)).se[0]
           for f in (0.2, 0.5)}

@@ -189,7 +189,14 @@ class FitOptions:
         """
         # MUMPS with the AMD ordering and without its scalings: on the 43,600-sample whole trial
         # 3 times faster than QAMD with the default scalings (16 against 52 s, the same iterates).
+        # No least-squares estimate of the constraints' first multipliers (constr_mult_init_max
+        # 0: they start at zero): with the Gauss-Newton Hessian, which does not depend on them, a
+        # full step's multipliers do not depend on where they started, so only the first
+        # iterate's error measure changes; the estimate costs a factorisation of its own, 0.45 s
+        # of the whole trial's 5.05 s solve (median of 4), with the same iterates to the last
+        # digit there and in all twelve saturated steps of the reference subject (measured).
         options = {"mumps_pivot_order": 0, "mumps_permuting_scaling": 0, "mumps_scaling": 0,
+                   "constr_mult_init_max": 0.0,
                    "tol": self.tol, "max_iter": int(self.max_iter), "acceptable_tol": self.acceptable_tol,
                    "acceptable_iter": int(self.acceptable_iter),
                    "acceptable_obj_change_tol": self.acceptable_obj_change_tol,

@@ -403,10 +403,10 @@ def solver(loop: ClosedLoop, dt: float, p_ref: tuple[float, ...], sizes: tuple[i
         interval_step = np.concatenate([np.full(count, k) for k, count in record_runs])
         residual = (x[0:2, :] - y) / SIGMA_REF
         f = f + 0.5 * ca.sumsqr(residual)
-        g.append(ca.vec(phi.map(m, "thread", THREADS)(xa, r, smat) - xb))
+        g.append(ca.vec(mapped(phi, m, "thread", THREADS)(xa, r, smat) - xb))
         grad[lay.node_slice(b)] = ca.vec(ca.vertcat(residual / SIGMA_REF, ca.MX.zeros(NX - 2, n)))
 
-        xe, jac_blocks = jphi.map(m, "thread", THREADS)(xa, r, smat)  # NX x (nz m): [A_j | B_j | C_j]
+        xe, jac_blocks = mapped(jphi, m, "thread", THREADS)(xa, r, smat)  # NX x (nz m): [A_j | B_j | C_j]
         g_lin.append(ca.vec(xe - xb))
         jj, ii, cc = np.meshgrid(np.arange(m), np.arange(NX), np.arange(NX + npar), indexing="ij")
         index = ((jj * nz + cc) * NX + ii).ravel()  # position of (i, c) of block j in vec(blocks)
