@@ -759,9 +759,8 @@ def _profile_checked(loop: ClosedLoop, step: Step, result: FitResult, *, x0_free
 def _profile_checked_all(loop: ClosedLoop, steps: list[Step], results: list[FitResult],
                          x0_free: list[bool]) -> list[FitResult]:
     """[`_profile_checked`][dipfit.fitting.api._profile_checked] of every step, in forked processes
-    (one a core, [`dipfit._forking`][dipfit._forking]): the steps' checks are independent, and
-    take about a fifth of a whole-trial fit one after the other (benchmarks/bench_fit.py: 7.4 s
-    one after the other, 6.0 s forked, for the 43,600-sample trial)."""
+    (one a core, [`dipfit._forking`][dipfit._forking]): the steps' checks are independent
+    (benchmarks/bench_fit.py, the 43,600-sample trial: 2.2 s one after the other, 1.4 s forked)."""
     outcomes = fork_map(lambda job: _profile_outcome(loop, *job),
                         [(step, r, free) for step, r, free in zip(steps, results, x0_free, strict=True)])
     return [r if outcome is None else replace(r, **outcome) for r, outcome in zip(results, outcomes, strict=True)]
