@@ -222,3 +222,21 @@ def test_the_chain_splits_into_equal_work_after_the_first_parts_head_start():
     even, ahead = api._chain_split(steps(sizes)), api._chain_split(steps(sizes), head_start=api.BUILD_SHARE)
     assert 1 <= ahead < even < len(sizes)
     assert abs(sum(sizes[:even]) - sum(sizes[even:])) <= max(sizes)
+
+
+def test_a_cohorts_joblib_workers_fork_within_their_share_of_the_cores():
+    # Two joblib workers on a 2-core machine each get one core: their fits run the per-step chain
+    # as one and the profile checks in a plain loop, instead of four processes on two cores.
+    from dipfit import _forking
+    from dipfit.studies.cohort import map_tasks
+
+    cores = _forking.processes()
+    assert map_tasks(_forking.processes, [(), (), ()], jobs=2) == [max(1, cores // 2)] * 3
+    assert _forking.in_share_of(1, _forking.processes) == 1 and _forking.processes() == cores
+
+    def no_child() -> bool:
+        with _forking.background(lambda: 1) as job:
+            return job is None
+
+    assert _forking.in_share_of(1, no_child)  # in a share of one core: no child
+    assert _forking.in_share_of(1, lambda: _forking.fork_map(lambda x: os.getpid(), [1, 2])) == [os.getpid()] * 2

@@ -24,12 +24,43 @@ import threading
 import warnings
 from collections.abc import Callable, Iterator, Sequence
 
-__all__ = ["Background", "background", "can_fork", "fork", "fork_map", "processes", "read_to_end"]
+__all__ = ["Background", "background", "can_fork", "fork", "fork_map", "in_share_of", "processes", "read_to_end"]
+
+#: The cores this process's forks may use, where it is one of a pool's workers side by side on
+#: this machine ([`in_share_of`][dipfit._forking.in_share_of]); None: all of its cores.
+_share: int | None = None
 
 
 def processes() -> int:
-    """The cores this process may run on."""
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    """The cores this process may run on (its share of them in a pool's worker)."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    return cores if _share is None else max(1, min(cores, _share))
+
+
+def in_share_of(cores: int, function: Callable, *args):
+    """``function(*args)`` with this process's forks held to ``cores`` cores.
+
+    For a pool's worker, one of several on a machine: a cohort's ``--jobs 2`` on two cores ran
+    four processes when each worker's fit forked its second chain and its profile checks.
+
+    Parameters
+    ----------
+    cores : int
+        The worker's share of the machine's cores (at least 1).
+    function : callable
+        What the worker runs, with ``args``.
+
+    Returns
+    -------
+    object
+        What ``function`` returns.
+    """
+    global _share
+    before, _share = _share, max(1, int(cores))
+    try:
+        return function(*args)
+    finally:
+        _share = before
 
 
 def can_fork() -> bool:

@@ -543,9 +543,12 @@ def map_tasks(function: Callable, tasks: list[tuple], *, jobs: int = 1, schedule
         from joblib import Parallel, delayed
         from joblib.externals.loky.process_executor import TerminatedWorkerError
 
+        from dipfit._forking import in_share_of, processes
+
+        share = max(1, processes() // jobs)  # each worker's forks keep to its share of the cores
         try:
             for k, value in enumerate(Parallel(n_jobs=jobs, return_as="generator")(
-                    delayed(function)(*task) for task in tasks)):
+                    delayed(in_share_of)(share, function, *task) for task in tasks)):
                 done(k, value)
         except TerminatedWorkerError:
             raise lost(f"--jobs {jobs}: a worker process died (killed, or out of memory?)") from None
