@@ -321,6 +321,18 @@ def test_axes_and_facing_need_markers_or_a_choice(tmp_path):
         read_c3d(path, forward="z")
 
 
+@pytest.mark.parametrize("scale, units", [(1e-3, "mm"), (1e3, "m"), (1e-2, "mm"), (25.4, "m")])
+def test_markers_in_another_unit_than_the_file_declares_are_refused_with_the_reason(tmp_path, scale, units):
+    # Metres labelled mm (the markers then span 1.5 mm), mm labelled metres (1.5 km), and the
+    # factors of cm and inches: a standing person's ankle-to-head distance says the unit is wrong.
+    markers, _ = posture()
+    path = write_c3d(tmp_path / "units.c3d", markers={k: v * scale for k, v in markers.items()}, units=units)
+    with pytest.raises(DataError, match=r"units\.c3d: the ankle and head markers are .* m apart .* the unit is "
+                                        r"wrong .*POINT:UNITS"):
+        read_c3d(path)
+    assert read_c3d(write_c3d(tmp_path / "right.c3d", markers=markers, units=units)).axes.vertical == "z"
+
+
 def test_load_rules_are_checked():
     with pytest.raises(DataError, match="fractions must lie"):
         LoadRules(plate_fraction=1.5)

@@ -43,6 +43,7 @@ from dipfit.errors import DataError
 __all__ = [
     "AXES",
     "AXIS_TOLERANCE_DEG",
+    "BODY_AXIS_RANGE_M",
     "MAX_GAP_S",
     "ROLE_LABELS",
     "LabAxes",
@@ -72,6 +73,10 @@ AXIS_TOLERANCE_DEG = 30.0
 MAX_GAP_S = 0.1
 #: Heel-to-toe horizontal distances below this [m] are too short to tell the facing direction.
 MIN_FOOT_LENGTH_M = 0.03
+#: The ankle-to-head (or shoulder) distance of a standing person [m]: about 0.85 (0.78) of the
+#: stature (Winter 2009, Fig. 4.1), 0.6-2.1 m for statures of 0.8-2.5 m. Outside this wider range
+#: the file's length unit is wrong (a factor of 10, 25.4 or 1000): its markers are not read.
+BODY_AXIS_RANGE_M = (0.3, 3.0)
 
 #: Labels looked for, role by role, in this order; a tuple is one marker set's left and right
 #: markers (their mean is used, or the one present). Matching ignores case and any
@@ -378,6 +383,13 @@ def detect_axes(positions: Mapping[str, np.ndarray], *, forward: str | None = No
     """
     top = positions.get("head", positions.get("shoulder"))
     body_axis = np.nanmean(top - positions["ankle"], axis=1)
+    length = float(np.linalg.norm(body_axis))
+    if not BODY_AXIS_RANGE_M[0] <= length <= BODY_AXIS_RANGE_M[1]:
+        role = "head" if "head" in positions else "shoulder"
+        raise DataError(f"{where}: the ankle and {role} markers are {length:.4g} m apart when read in the file's "
+                        f"declared length unit, where a standing person's are {BODY_AXIS_RANGE_M[0]:g}-"
+                        f"{BODY_AXIS_RANGE_M[1]:g} m: the unit is wrong (metres labelled mm, or mm labelled "
+                        "metres?); correct the file's unit (C3D POINT:UNITS, .trc Units)")
     how = []
     if vertical is None:
         vertical, angle = _nearest_axis(body_axis, AXES)
