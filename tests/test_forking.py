@@ -42,7 +42,7 @@ def _run(code: str) -> None:
 
 
 @pytest.mark.parametrize("n", [1, 2, 3, 7])
-def test_the_answers_are_the_plain_loops_in_order_and_come_from_other_processes(n):
+def test_the_answers_are_the_plain_loops_in_order_from_this_process_and_a_forked_one(n):
     _run(f'''
 import numpy as np
 from dipfit._forking import can_fork, fork_map
@@ -53,8 +53,10 @@ answers = fork_map(lambda a: (np.linalg.svd(a, compute_uv=False), os.getpid()), 
 for (values, _), a in zip(answers, arrays, strict=True):
     np.testing.assert_array_equal(values, np.linalg.svd(a, compute_uv=False))
 pids = {{pid for _, pid in answers}}
-assert (os.getpid() in pids) is ({n} < 2), pids
-assert len(pids) == min({n}, 2)
+assert os.getpid() in pids and len(pids) == min({n}, 2), pids
+weighted = fork_map(lambda a: (np.linalg.svd(a, compute_uv=False), os.getpid()), arrays, jobs=2,
+                    weights=list(range({n})))
+assert all(np.array_equal(a[0], b[0]) for a, b in zip(answers, weighted, strict=True))
 assert children() == set()
 print("passed")
 ''')
@@ -240,3 +242,16 @@ def test_a_cohorts_joblib_workers_fork_within_their_share_of_the_cores():
 
     assert _forking.in_share_of(1, no_child)  # in a share of one core: no child
     assert _forking.in_share_of(1, lambda: _forking.fork_map(lambda x: os.getpid(), [1, 2])) == [os.getpid()] * 2
+
+
+def test_weighted_shares_balance_the_cost():
+    # The largest item first to the least loaded share: one long step and many short ones split
+    # evenly, where every other item would give one share most of the work.
+    from dipfit._forking import _shares
+
+    weights = [10000, 6667, 5000, 4000, 3333, 2857, 2500, 2222, 2000, 1818, 1667, 1538]
+    even = [sum(weights[i] for i in share) for share in _shares(len(weights), 2, None)]
+    balanced = [sum(weights[i] for i in share) for share in _shares(len(weights), 2, weights)]
+    assert sorted(i for share in _shares(len(weights), 2, weights) for i in share) == list(range(12))
+    assert max(balanced) - min(balanced) <= min(weights) < max(even) - min(even)
+    assert _shares(5, 2, None) == [[0, 2, 4], [1, 3]]

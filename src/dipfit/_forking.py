@@ -211,17 +211,23 @@ def _start(fn: Callable) -> Background | None:
     return Background(pid, read_fd)
 
 
-def fork_map(fn: Callable, items: Sequence, *, jobs: int | None = None) -> list:
-    """``[fn(item) for item in items]``, the items shared among up to ``jobs`` forked processes.
+def fork_map(fn: Callable, items: Sequence, *, jobs: int | None = None,
+             weights: Sequence[float] | None = None) -> list:
+    """``[fn(item) for item in items]``, the items shared among up to ``jobs`` processes: this
+    one and ``jobs - 1`` forked children.
 
     Parameters
     ----------
     fn : callable
-        Called on each item in a child; its result must pickle.
+        Called on each item; a child's results must pickle.
     items : sequence
         The work, in order.
     jobs : int, optional
-        Processes at most; default one a core ([`processes`][dipfit._forking.processes]).
+        Processes at most, this one included; default one a core
+        ([`processes`][dipfit._forking.processes]).
+    weights : sequence of float, optional
+        Each item's expected cost: the shares are balanced by it (the largest item first to the
+        least loaded share). Default: every ``jobs``-th item to the same share.
 
     Returns
     -------
@@ -231,25 +237,42 @@ def fork_map(fn: Callable, items: Sequence, *, jobs: int | None = None) -> list:
     Raises
     ------
     Exception
-        The first failure of a child (in the order of the items it held), as raised by ``fn``.
+        The first failure, as raised by ``fn``: of this process's share, then of each child's
+        (in the order of the items it held).
     """
     jobs = min(jobs or processes(), len(items))
     if jobs < 2 or not can_fork():
         return [fn(item) for item in items]
+    shares = _shares(len(items), jobs, weights)
     children: list[Background] = []
     try:
-        for c in range(jobs):
-            share = items[c::jobs]  # the child: its share of the items, then its answer, then exit
-            child = _start(lambda share=share: [fn(item) for item in share])
+        for share in shares[1:]:  # a child: its share of the items, then its answer, then exit
+            child = _start(lambda share=share: [fn(items[i]) for i in share])
             if child is None:  # fewer processes than asked could start: the plain loop
                 break
             children.append(child)
-        if len(children) == jobs:
+        if len(children) == jobs - 1:
             out: list = [None] * len(items)
-            for c, child in enumerate(children):  # a failure is raised in the order of the items
-                out[c::jobs] = child.result()
+            for i in shares[0]:  # this process's own share while the children run
+                out[i] = fn(items[i])
+            for share, child in zip(shares[1:], children, strict=True):
+                for i, value in zip(share, child.result(), strict=True):
+                    out[i] = value
             return out
     finally:
         for child in children:  # the rest killed and reaped, whatever happened
             child._reap(kill=True)
     return [fn(item) for item in items]
+
+
+def _shares(n: int, jobs: int, weights: Sequence[float] | None) -> list[list[int]]:
+    """The item indices of each of ``jobs`` shares, each in ascending order."""
+    if weights is None:
+        return [list(range(c, n, jobs)) for c in range(jobs)]
+    shares: list[list[int]] = [[] for _ in range(jobs)]
+    loads = [0.0] * jobs
+    for i in sorted(range(n), key=lambda i: -float(weights[i])):
+        c = loads.index(min(loads))
+        shares[c].append(i)
+        loads[c] += float(weights[i])
+    return [sorted(share) for share in shares]

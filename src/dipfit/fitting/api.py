@@ -758,11 +758,12 @@ def _profile_checked(loop: ClosedLoop, step: Step, result: FitResult, *, x0_free
 
 def _profile_checked_all(loop: ClosedLoop, steps: list[Step], results: list[FitResult],
                          x0_free: list[bool]) -> list[FitResult]:
-    """[`_profile_checked`][dipfit.fitting.api._profile_checked] of every step, in forked processes
-    (one a core, [`dipfit._forking`][dipfit._forking]): the steps' checks are independent
-    (benchmarks/bench_fit.py, the 43,600-sample trial: 2.2 s one after the other, 1.4 s forked)."""
+    """[`_profile_checked`][dipfit.fitting.api._profile_checked] of every step, shared by this
+    process and forked ones (one a core, [`dipfit._forking`][dipfit._forking]), balanced by the
+    steps' samples: the steps' checks are independent."""
     outcomes = fork_map(lambda job: _profile_outcome(loop, *job),
-                        [(step, r, free) for step, r, free in zip(steps, results, x0_free, strict=True)])
+                        [(step, r, free) for step, r, free in zip(steps, results, x0_free, strict=True)],
+                        weights=[step.time.size if r.success else 0 for step, r in zip(steps, results, strict=True)])
     return [r if outcome is None else replace(r, **outcome) for r, outcome in zip(results, outcomes, strict=True)]
 
 
