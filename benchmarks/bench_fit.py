@@ -11,7 +11,9 @@ Printed, nothing asserted; medians where repeated:
    saturated fit at most 5 times the unsaturated one.
 3. **Whole-trial fit without the saturation** of a 43,600-sample twin of the stepped protocol
    (the paper's subject, saturation off, known gains, 0.1 deg noise): ``fit(mode="whole-trial")``
-   end to end, and its whole-trial NLP alone. Target: at most 15 s. Then that NLP's twelve profile
+   end to end, and its whole-trial NLP alone (from the body's defaults, as the fit first solves
+   it). Target: at most 15 s. Its ratio to a fixed workload of the same kinds
+   (``host_reference``) compares between runs of a drifting host. Then that NLP's twelve profile
    checks one after the other against forked (``dipfit._forking``), and its twelve step figures
    drawn in this process against the figure workers (``dipfit._drawing``), with their ratios.
 4. ``--baseline``: one 0.4 Hz step of the same twin fitted by scipy's ``least_squares`` over a
@@ -55,6 +57,28 @@ def timed(fn, repeats: int = 1):
         result = fn()
         times.append(time.perf_counter() - start)
     return statistics.median(times), result
+
+
+def host_reference() -> float:
+    """Seconds of a fixed workload of the whole-trial fit's kinds, median of 3: a sparse LU (as
+    MUMPS's factorisations) and 20,000 small NumPy products (as the sensitivity chain's). This
+    shared host's speed drifts by a third within an hour at 0 % steal: the fit's time over this
+    one is what compares between runs."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spl
+
+    lap = sp.diags([-1.0, 2.0, -1.0], [-1, 0, 1], shape=(300, 300))
+    matrix = sp.kronsum(lap, lap).tocsc()
+    blocks = np.random.default_rng(0).normal(size=(20_000, 4, 4)) / 4
+    times = []
+    for _ in range(3):
+        start = time.perf_counter()
+        spl.splu(matrix).solve(np.ones(matrix.shape[0]))
+        sens = np.eye(4, 100)
+        for block in blocks:
+            sens = block @ sens
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
 
 
 def unsaturated_twin(folder: Path) -> Trial:
@@ -133,21 +157,30 @@ def main() -> None:
         fit(twin, steps=[0.1, 0.15], saturation=False, mode="whole-trial")  # warm-up
         t_whole, table = timed(lambda: fit(twin, saturation=False, mode="whole-trial"))
         ok = sum(r.success for r in table.results)
-        start = np.array([r.extra["per_step"].gains.to_vector() for r in table.results])
         from dipfit._drawing import Figures
         from dipfit._forking import processes
         from dipfit.fitting import Record
-        from dipfit.fitting.api import _fitted_nodes, _fitting_loop, _profile_checked, _profile_checked_all, fit_records
+        from dipfit.fitting.api import (
+            WHOLE_FIRST_ITERATIONS,
+            _fitting_loop,
+            _profile_checked,
+            _profile_checked_all,
+            fit_records,
+            replace_options,
+        )
 
         steps = twin.fit_steps()
-        loop = _fitting_loop(twin.body, saturation=False, strategy="takeover", bos="functional",
-                             options=FitOptions())
-        seeds = np.hstack([_fitted_nodes(r.extra["per_step"], s) for r, s in zip(table.results, steps, strict=True)])
-        t_nlp, (unchecked, _, solved) = timed(lambda: fit_records(loop, [Record.of_steps(steps)], starts=[start],
-                                                                  nodes=[seeds]))
+        options = FitOptions()
+        loop = _fitting_loop(twin.body, saturation=False, strategy="takeover", bos="functional", options=options)
+        first = replace_options(options, max_iter=WHOLE_FIRST_ITERATIONS, damping=options.damping[:1])
+        # The NLP as the fit solves it: from the body's defaults, the nodes from the data.
+        t_nlp, (unchecked, _, solved) = timed(lambda: fit_records(loop, [Record.of_steps(steps)], options=first))
+        reference = host_reference()
         print(f"3. whole-trial fit without the saturation, {sum(s.n for s in steps)} samples: {t_whole:.1f} s end to "
               f"end ({ok}/12 steps), its whole-trial NLP alone {t_nlp:.1f} s ({solved.iterations} iterations); "
               f"target <= 15 s")
+        print(f"   this host's reference workload (host_reference) {reference:.3f} s: the fit is "
+              f"{t_whole / reference:.0f} times it")
         free = [k == 0 for k in range(len(steps))]
         t_serial, serial = timed(lambda: [_profile_checked(loop, s, r, x0_free=f)
                                           for s, r, f in zip(steps, unchecked, free, strict=True)])

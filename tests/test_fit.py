@@ -390,6 +390,40 @@ def test_whole_trial_fit_is_continuous_and_shares_the_passive_parameters(dip, tm
     assert np.isfinite(whole.aic) and np.isfinite(whole.bic)
 
 
+def test_the_whole_trial_from_the_defaults_reaches_the_per_step_starts_optimum(dip, tmp_path, monkeypatch):
+    # Without a take-over schedule the whole trial is first solved from the body's defaults (its
+    # nodes from the data); it must land where the whole trial started from the per-step fits does.
+    from dipfit.fitting import api
+
+    trial = read_trial(make_trial(dip, tmp_path / "trial.csv", frequencies=(0.2, 0.35, 0.5), seed=4))
+    lines = []
+    direct = fit(trial, saturation=False, progress=lambda d, t, m: lines.append(m))
+    assert direct.mode == "whole-trial" and not direct.notes
+    assert all("per_step" not in r.extra for r in direct.results)
+    assert [m for m in lines if m.startswith("step ")][-1].startswith("step 0.50 Hz: ok")
+    monkeypatch.setattr(api, "_whole_first", lambda *args: None)
+    chained = fit(trial, saturation=False)
+    assert chained.mode == "whole-trial" and all("per_step" in r.extra for r in chained.results)
+    for a, b in zip(direct.results, chained.results, strict=True):
+        check_twin(a)
+        assert a.flags == b.flags
+        assert np.max(np.abs(a.vector() - b.vector()) / b.se) < 0.01
+        assert abs(a.cost - b.cost) <= 1e-6 * b.cost
+
+
+def test_a_whole_trial_from_the_defaults_that_is_not_clean_gives_way_to_the_per_step_route(dip, tmp_path):
+    # The plain loop fitted to a saturated trial: the whole trial from the defaults leaves the
+    # anti-phase steps rejected, so the per-step fits run; they find the mismatch, and the table
+    # says both.
+    trial = read_trial(make_trial(dip, tmp_path / "sat.csv", saturation=True, frequencies=(0.15, 0.5, 0.6),
+                                  periods=4))
+    table = fit(trial, saturation=False, options=FitOptions(starts=0))
+    assert table.mode == "per-step"
+    assert any(n.startswith("the whole trial from the body's defaults") for n in table.notes), table.notes
+    assert any("Rejected_Model_Mismatch" in n for n in table.notes), table.notes
+    assert not any(r.success for r in table.results if r.frequency >= 0.5)
+
+
 def test_a_no_saturation_fit_of_a_saturated_trial_is_flagged_a_mismatch(dip, tmp_path):
     # Anti-phase steps with the take-over: the plain PD loop cannot produce them, and the
     # residuals show it; the gains are not reported.

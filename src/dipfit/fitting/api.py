@@ -1179,6 +1179,14 @@ def fit(trial, *, steps=None, saturation: bool = True, strategy="takeover", mode
     if shared and not whole:
         raise FitError(f"shared parameters {list(shared)} need the whole-trial mode (a continuous record)")
 
+    # 0. Without a take-over schedule (no mode change to time step after step) and nothing shared,
+    # the whole trial is first solved from the body's defaults, its nodes seeded by the data. Where
+    # every step of it comes out clean, that is the answer, without the per-step fits below.
+    if whole and schedule is None and not shared:
+        table = _whole_first(loop, step_list, bounds, options, progress, started, notes)
+        if table is not None:
+            return table
+
     # 1. Per-step fits, each from its predecessor's estimate (or the defaults). Without a take-over
     # schedule the steps share nothing but that start: the later part of the chain runs in a forked
     # process beside the earlier one, from the defaults (measured on the 43,600-sample twin). The
@@ -1252,14 +1260,52 @@ def fit(trial, *, steps=None, saturation: bool = True, strategy="takeover", mode
     for r, per_step in zip(whole_results, results, strict=True):
         r.starts, r.starts_agreeing = per_step.starts, per_step.starts_agreeing
         r.extra["per_step"] = per_step
-    rss = float(sum(np.sum((r.fitted - r.measured) ** 2) for r in whole_results))
-    n_obs = sum(r.measured.size for r in whole_results)
+    return _whole_table(loop, record, whole_results, problem, schedule, bounds, notes, started)
+
+
+def _whole_table(loop: ClosedLoop, record: Record, results: list[FitResult], problem: _Problem,
+                 schedule: ShareSchedule | None, bounds: Bounds, notes: list, started: float) -> GainTable:
+    """The whole trial's table: its AIC and BIC, its steps profile-checked (the first with its
+    initial state free)."""
+    rss = float(sum(np.sum((r.fitted - r.measured) ** 2) for r in results))
+    n_obs = sum(r.measured.size for r in results)
     k_free = len(problem.shared) + len(problem.layout.own) * problem.n_steps + nlp.NX
     aic, bic = information_criteria(rss, n_obs, k_free)
-    whole_results = _profile_checked_all(loop, record.steps, whole_results,
-                                         [k == 0 for k in range(len(whole_results))])
-    return GainTable(whole_results, mode="whole-trial", schedule=schedule, aic=aic, bic=bic,
+    results = _profile_checked_all(loop, record.steps, results, [k == 0 for k in range(len(results))])
+    return GainTable(results, mode="whole-trial", schedule=schedule, aic=aic, bic=bic,
                      seconds=time.perf_counter() - started, bounds=bounds, notes=notes, passive=loop.passive_name)
+
+
+#: Iterations the whole trial's first solve, from the body's defaults, may take before the
+#: per-step fits take over (the 43,600-sample twin's converges in 11; a model that misses the
+#: data's dynamics took minutes to fail).
+WHOLE_FIRST_ITERATIONS = 30
+
+
+def _whole_first(loop: ClosedLoop, steps: list[Step], bounds: Bounds, options: FitOptions,
+                 progress: Progress | None, started: float, notes: list) -> GainTable | None:
+    """The whole trial solved from the body's defaults (nodes from the data, the first damping,
+    at most WHOLE_FIRST_ITERATIONS), as the trial's table where every step is clean: fitted, no
+    gain on a bound, agreeing with a neighbour (the rule that would give a per-step fit further
+    starts, ``_needs_starts``). None otherwise, with a note of why: the per-step route follows.
+
+    Measured on the 43,600-sample twin: 11 iterations to the optimum the per-step starts reach
+    (the same cost), against per-step fits of all twelve steps and then 7 iterations."""
+    if progress is not None:
+        progress(0, len(steps), "whole-trial fit from the body's defaults over every sample")
+    first = replace_options(options, max_iter=WHOLE_FIRST_ITERATIONS, damping=options.damping[:1])
+    record = Record.of_steps(steps)
+    results, problem, solved = fit_records(loop, [record], bounds=bounds, options=first, progress=progress)
+    unclean = [r.frequency for k, r in enumerate(results)
+               if _needs_starts(r, [results[j] for j in (k - 1, k + 1) if 0 <= j < len(results)])]
+    if solved.status not in SUCCESS_STATUSES or unclean:
+        why = (f"did not converge within {WHOLE_FIRST_ITERATIONS} iterations" if solved.status not in SUCCESS_STATUSES
+               else f"left {', '.join(f'{f:.2f}' for f in unclean)} Hz failed, on a bound or apart from its neighbours")
+        notes.append(f"the whole trial from the body's defaults {why}: the per-step fits start it instead")
+        return None
+    for k, r in enumerate(results):
+        _report_step(progress, k, len(results), r)
+    return _whole_table(loop, record, results, problem, None, bounds, notes, started)
 
 
 #: The build of a whole trial's solver costs about what the per-step fits of this fraction of its
