@@ -422,6 +422,8 @@ def test_a_whole_trial_from_the_defaults_that_is_not_clean_gives_way_to_the_per_
     assert any(n.startswith("the whole trial from the body's defaults") for n in table.notes), table.notes
     assert any("Rejected_Model_Mismatch" in n for n in table.notes), table.notes
     assert not any(r.success for r in table.results if r.frequency >= 0.5)
+    few = fit(trial, saturation=False, options=FitOptions(starts=0, max_iter=3))  # the user's limit holds
+    assert "the whole trial from the body's defaults did not converge within 3 iterations" in few.notes[0]
 
 
 def test_a_no_saturation_fit_of_a_saturated_trial_is_flagged_a_mismatch(dip, tmp_path):

@@ -1285,21 +1285,23 @@ WHOLE_FIRST_ITERATIONS = 30
 def _whole_first(loop: ClosedLoop, steps: list[Step], bounds: Bounds, options: FitOptions,
                  progress: Progress | None, started: float, notes: list) -> GainTable | None:
     """The whole trial solved from the body's defaults (nodes from the data, the first damping,
-    at most WHOLE_FIRST_ITERATIONS), as the trial's table where every step is clean: fitted, no
-    gain on a bound, agreeing with a neighbour (the rule that would give a per-step fit further
-    starts, ``_needs_starts``). None otherwise, with a note of why: the per-step route follows.
+    at most WHOLE_FIRST_ITERATIONS or FitOptions.max_iter iterations), as the trial's table
+    where every step is clean: fitted, no gain on a bound, agreeing with a neighbour (the rule
+    that would give a per-step fit further starts, ``_needs_starts``). None otherwise, with a
+    note of why: the per-step route follows.
 
     Measured on the 43,600-sample twin: 11 iterations to the optimum the per-step starts reach
     (the same cost), against per-step fits of all twelve steps and then 7 iterations."""
     if progress is not None:
         progress(0, len(steps), "whole-trial fit from the body's defaults over every sample")
-    first = replace_options(options, max_iter=WHOLE_FIRST_ITERATIONS, damping=options.damping[:1])
+    limit = min(options.max_iter, WHOLE_FIRST_ITERATIONS)
+    first = replace_options(options, max_iter=limit, damping=options.damping[:1])
     record = Record.of_steps(steps)
     results, problem, solved = fit_records(loop, [record], bounds=bounds, options=first, progress=progress)
     unclean = [r.frequency for k, r in enumerate(results)
                if _needs_starts(r, [results[j] for j in (k - 1, k + 1) if 0 <= j < len(results)])]
     if solved.status not in SUCCESS_STATUSES or unclean:
-        why = (f"did not converge within {WHOLE_FIRST_ITERATIONS} iterations" if solved.status not in SUCCESS_STATUSES
+        why = (f"did not converge within {limit} iterations" if solved.status not in SUCCESS_STATUSES
                else f"left {', '.join(f'{f:.2f}' for f in unclean)} Hz failed, on a bound or apart from its neighbours")
         notes.append(f"the whole trial from the body's defaults {why}: the per-step fits start it instead")
         return None
