@@ -263,11 +263,8 @@ def evaluate(fun: ca.Function, *args) -> tuple[np.ndarray, ...]:
     is called the ordinary way.
     """
     global _buffer_works
-    dense = all(fun.sparsity_in(i).is_dense() for i in range(fun.n_in())) and all(
-        fun.sparsity_out(i).is_dense() for i in range(fun.n_out()))
-    flat = [_column_major(np.asarray(a, dtype=float), fun.size1_in(i), fun.size2_in(i))
-            for i, a in enumerate(args[: fun.n_in()])]
-    if _buffer_works and dense and len(flat) == fun.n_in() and all(f is not None for f in flat):
+    flat = _buffer_inputs(fun, args) if _buffer_works else None
+    if flat is not None:
         outs = [np.empty(fun.nnz_out(i)) for i in range(fun.n_out())]
         try:
             buffer, trigger = fun.buffer()
@@ -284,6 +281,16 @@ def evaluate(fun: ca.Function, *args) -> tuple[np.ndarray, ...]:
             return tuple(out.reshape(fun.size1_out(i), fun.size2_out(i), order="F") for i, out in enumerate(outs))
     result = fun(*args)
     return tuple(np.array(out) for out in (result if isinstance(result, (tuple, list)) else (result,)))
+
+
+def _buffer_inputs(fun: ca.Function, args: tuple) -> list[np.ndarray] | None:
+    """Each input's values as the buffer reads them, or None where the ordinary call must do:
+    a sparse input or output, another number of inputs, an input of another shape."""
+    if len(args) != fun.n_in() or not all(fun.sparsity_in(i).is_dense() for i in range(fun.n_in())) \
+            or not all(fun.sparsity_out(i).is_dense() for i in range(fun.n_out())):
+        return None
+    flat = [_column_major(np.asarray(a, dtype=float), fun.size1_in(i), fun.size2_in(i)) for i, a in enumerate(args)]
+    return None if any(f is None for f in flat) else flat
 
 
 def _column_major(a: np.ndarray, rows: int, cols: int) -> np.ndarray | None:

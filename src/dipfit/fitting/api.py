@@ -1038,11 +1038,19 @@ def _loop_from_spec(spec: dict) -> ClosedLoop:
                       sharpness=spec["sharpness"], bos=spec["bos"], memory="input", passive=spec["passive"])
 
 
+def _neighbours(results: list[FitResult], k: int) -> list[FitResult | None]:
+    """Step k's neighbours in the chain: the one before and the one after (None at an end)."""
+    return [results[k - 1] if k > 0 else None, results[k + 1] if k + 1 < len(results) else None]
+
+
+def _needing_starts(results: list[FitResult]) -> list[int]:
+    """The steps that need further starts ([`_needs_starts`][dipfit.fitting.api._needs_starts])."""
+    return [k for k in range(len(results)) if _needs_starts(results[k], _neighbours(results, k))]
+
+
 def _with_more_starts(loop, steps, results, schedule, bounds, options, p_ref, progress) -> list[FitResult]:
     """Re-fit the steps that need it from further starts (_refit_step); keep each step's best."""
-    todo = [k for k in range(len(steps))
-            if _needs_starts(results[k], [results[k - 1] if k > 0 else None,
-                                          results[k + 1] if k + 1 < len(steps) else None])]
+    todo = _needing_starts(results)
     if not todo:
         return results
     if progress is not None:
@@ -1050,8 +1058,8 @@ def _with_more_starts(loop, steps, results, schedule, bounds, options, p_ref, pr
                                + ", ".join(f"{steps[k].frequency:.2f} Hz" for k in todo))
     jobs = []
     for k in todo:
-        neighbours = [results[k - 1] if k > 0 else None, results[k + 1] if k + 1 < len(steps) else None]
-        candidates = _further_starts([], results[k], neighbours, p_ref, parameter_bounds(loop, bounds), options, k)
+        candidates = _further_starts([], results[k], _neighbours(results, k), p_ref, parameter_bounds(loop, bounds),
+                                     options, k)
         jobs.append((steps[k], results[k], candidates))
     if options.jobs > 1:
         from joblib import Parallel, delayed
@@ -1298,8 +1306,7 @@ def _whole_first(loop: ClosedLoop, steps: list[Step], bounds: Bounds, options: F
     first = replace_options(options, max_iter=limit, damping=options.damping[:1])
     record = Record.of_steps(steps)
     results, problem, solved = fit_records(loop, [record], bounds=bounds, options=first, progress=progress)
-    unclean = [r.frequency for k, r in enumerate(results)
-               if _needs_starts(r, [results[j] for j in (k - 1, k + 1) if 0 <= j < len(results)])]
+    unclean = [results[k].frequency for k in _needing_starts(results)]
     if solved.status not in SUCCESS_STATUSES or unclean:
         why = (f"did not converge within {limit} iterations" if solved.status not in SUCCESS_STATUSES
                else f"left {', '.join(f'{f:.2f}' for f in unclean)} Hz failed, on a bound or apart from its neighbours")
