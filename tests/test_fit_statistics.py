@@ -149,6 +149,52 @@ def test_a_side_where_the_model_cannot_be_run_counts_as_steep():
 
 
 @pytest.mark.parametrize("seed", range(6))
+def test_the_reoptimised_profile_is_the_exact_one_where_the_quadratic_line_is_not(seed):
+    # Independent derivation as below: the exact profile of the cost in the rate k, the amplitude
+    # re-optimised by linear least squares. With the probe's own Jacobian the check's cost at each
+    # probe is that profile (to the Gauss-Newton step's second-order error); along the estimate's
+    # quadratic line, with its Jacobian, it is higher wherever the model bends.
+    y = decay(1.0, 6.0)[:, 0] + np.random.default_rng(seed).normal(0, 0.1, DECAY_TIME.size)
+    (a, k), residual, jac, se = fit_rate(y, 6.0)
+
+    def residual_of(delta):
+        return decay(a + delta[0], k + delta[1]) - y[:, None]
+
+    def profile(rate):
+        e = np.exp(-rate * DECAY_TIME)
+        return np.sum((e @ y / (e @ e) * e - y) ** 2) - residual @ residual
+
+    per_se2 = se[1] ** 2 / np.linalg.inv(jac.T @ jac)[1, 1]
+    exact = np.array([profile(k + t * se[1]) / (t**2 * per_se2) for c in PROFILE_PROBES for t in (-c, c)])
+    _, _, reoptimised = profile_check(residual_of, jac, residual, se, np.array([False, True]))
+    _, _, chord = profile_check(residual_of, jac, residual, se, np.array([False, True]), reoptimisations=0)
+    np.testing.assert_allclose(reoptimised[1], exact, rtol=0.02)
+    assert np.max(np.abs(chord[1] - exact) / exact) > 5 * np.max(np.abs(reoptimised[1] - exact) / exact)
+
+
+def test_a_profile_that_falls_back_towards_another_solution_is_not_identifiable():
+    # The cost of a linear model, but with a second solution 4 standard errors above the first in
+    # the first unknown: there its residuals shrink to a fifth. The rise at 4 standard errors is
+    # then below that at 2 (a fall towards the other solution): not unimodal, flagged.
+    rng = np.random.default_rng(5)
+    jac = slow_jacobian(2000)
+    residual = rng.normal(0, np.radians(0.1), jac.shape[0])
+    residual -= jac @ np.linalg.lstsq(jac, residual, rcond=None)[0]
+    se = np.sqrt(np.diag(covariance(jac, residual, np.ones(4, bool))[0]))
+
+    def residual_of(delta):
+        shrink = 1 - 0.8 * np.exp(-(((delta[0] - 4 * se[0]) / (0.7 * se[0])) ** 2))
+        return (residual[:, None] + jac @ delta) * shrink
+
+    widening, nonlinear, ratio = profile_check(residual_of, jac, residual, se, np.eye(4, dtype=bool)[0])
+    assert ratio[0, 3] * 16 < ratio[0, 1] * 4  # the fall: the rise at +4 below that at +2
+    assert nonlinear[0] and np.isinf(widening[0])
+    widening, nonlinear, _ = profile_check(lambda d: residual[:, None] + jac @ d, jac, residual, se,
+                                           np.eye(4, dtype=bool)[0])
+    assert not nonlinear[0]  # the same model without the second solution passes
+
+
+@pytest.mark.parametrize("seed", range(6))
 def test_the_widened_interval_follows_the_exact_profile_of_a_decay_rate(seed):
     # Independent derivation: for a fixed rate k the best amplitude is linear least squares,
     # a(k) = e.y / e.e with e = exp(-k t), so the exact profile of the cost in k is known and

@@ -77,6 +77,15 @@ FLAT_TOLERANCE = 1e-6
 #: one brings the cost to within 3 % of the profile's (two change it by less than 0.5 %,
 #: measured on a saturated twin's 0.30 Hz step).
 PROFILE_CORRECTIONS = 1
+#: Gauss-Newton steps of the other unknowns at each probe with the Jacobian of the probe's own
+#: point (forward differences of ``FD_STEP`` of their standard errors), after the corrections
+#: above: the profile is then the cost re-optimised, not its value along the estimate's quadratic
+#: line. Where the model bends, the estimate's Jacobian points the others the wrong way and the
+#: cost's rise is overstated: the profile looks steep where the data hold a second solution (a
+#: per-step fit of a saturated 54 kg twin's kd_hip, 6.3 standard errors from the truth, ok).
+PROFILE_REOPTIMISATIONS = 1
+#: Forward-difference step of the re-optimisation's Jacobian, in standard errors of each unknown.
+FD_STEP = 0.1
 
 
 def covariance(jacobian: np.ndarray, residual: np.ndarray, free: np.ndarray, *,
@@ -142,8 +151,8 @@ def covariance(jacobian: np.ndarray, residual: np.ndarray, free: np.ndarray, *,
 
 
 def profile_check(residual_of, jacobian: np.ndarray, residual: np.ndarray, se: np.ndarray, probed: np.ndarray, *,
-                  probes: tuple[float, ...] = PROFILE_PROBES,
-                  corrections: int = PROFILE_CORRECTIONS) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                  probes: tuple[float, ...] = PROFILE_PROBES, corrections: int = PROFILE_CORRECTIONS,
+                  reoptimisations: int = PROFILE_REOPTIMISATIONS) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(widening, nonlinear, ratio): is the cost quadratic where a parameter's interval lies?
 
     A standard error from the Jacobian (``covariance``) describes the cost as a quadratic bowl
@@ -155,7 +164,9 @@ def profile_check(residual_of, jacobian: np.ndarray, residual: np.ndarray, se: n
     For each ``probed`` unknown ``j`` this follows its profile line: ``j`` moved by ``t se_j``,
     the other unknowns to the values that keep the cost lowest (to first order,
     ``d = H^-1 e_j / (H^-1)_jj``, ``H = J^T J``, then ``corrections`` Gauss-Newton steps of the
-    others with the estimate's Jacobian), and compares the cost's rise with the quadratic's,
+    others with the estimate's Jacobian and ``reoptimisations`` with the Jacobian at the probe,
+    each kept only where it lowers the cost: the others re-optimised), and compares the cost's
+    rise with the quadratic's,
     ``t^2 se_j^2 / (H^-1)_jj``, at ``t = -c`` and ``+c`` for each level ``c`` in ``probes``:
 
         ratio(t) = [|r(t)|^2 - |r|^2 - 2 g^T delta(t)] / [t^2 se_j^2 / (H^-1)_jj],  g = J^T r
@@ -176,9 +187,10 @@ def profile_check(residual_of, jacobian: np.ndarray, residual: np.ndarray, se: n
       half-width of the widest profile interval probed over its level (never narrower than the
       quadratic's: a steep side is left alone);
     - ``nonlinear`` when ``widening`` exceeds ``MAX_PROFILE_WIDENING`` (or the cost does not
-      rise on a side: a lower cost there): the interval is more than twice the quadratic's, the
-      cost no longer bends as a standard error assumes, and the parameter is
-      ``not_identifiable``.
+      rise on a side: a lower cost there), or when the profile is not unimodal over the probes
+      (its rise at a farther level on a side is below that at a nearer one: the cost falls
+      towards another solution): the interval is more than twice the quadratic's, the cost no
+      longer bends as a standard error assumes, and the parameter is ``not_identifiable``.
 
     A probe whose residuals are not finite (the model cannot be run there: it falls) is a steep
     side, ratio infinite.
@@ -199,7 +211,11 @@ def profile_check(residual_of, jacobian: np.ndarray, residual: np.ndarray, se: n
     probes : tuple of float
         Probe levels [standard errors], default ``PROFILE_PROBES``.
     corrections : int
-        Gauss-Newton steps of the other unknowns at each probe, default ``PROFILE_CORRECTIONS``.
+        Gauss-Newton steps of the other unknowns at each probe with the estimate's Jacobian,
+        default ``PROFILE_CORRECTIONS``.
+    reoptimisations : int
+        Gauss-Newton steps of the other unknowns at each probe with the probe's own Jacobian
+        (forward differences), default ``PROFILE_REOPTIMISATIONS``.
 
     Returns
     -------
@@ -219,10 +235,17 @@ def profile_check(residual_of, jacobian: np.ndarray, residual: np.ndarray, se: n
     ratio = np.full((n, levels.size), np.nan)
     if probed.size == 0:
         return widening, nonlinear, ratio
-    profile = _Profile(residual_of, jacobian, residual, se, corrections)
+    profile = _Profile(residual_of, jacobian, residual, se, corrections, reoptimisations)
     first = [(j, t) for j in probed for t in levels]
     ratios = profile.ratios(first)
     ratio[probed] = ratios.reshape(probed.size, levels.size)
+    # Unimodal: on each side the rise (t^2 ratio) grows with the level; where it falls back the
+    # cost descends towards another solution, and no standard error describes the estimate.
+    rises = ratio[probed] * levels**2
+    for side in (0, 1):
+        along = rises[:, side::2]
+        falls = np.any(np.diff(along, axis=1) <= 0, axis=1) if along.shape[1] > 1 else np.zeros(probed.size, bool)
+        widening[probed[falls]] = np.inf
     # Flat sides get a second probe; where the first already widens beyond MAX_PROFILE_WIDENING
     # (or the cost does not rise at all: no interval closes there) the verdict is in.
     flat = [m for m, value in enumerate(ratios) if MAX_PROFILE_WIDENING**-2 <= value < 1 - FLAT_TOLERANCE]
@@ -250,9 +273,9 @@ class _Profile:
     """The cost's rise along profile lines, against the quadratic's (profile_check)."""
 
     def __init__(self, residual_of, jacobian: np.ndarray, residual: np.ndarray, se: np.ndarray,
-                 corrections: int) -> None:
+                 corrections: int, reoptimisations: int = 0) -> None:
         self.residual_of, self.jacobian, self.residual, self.se = residual_of, jacobian, residual, se
-        self.corrections = corrections
+        self.corrections, self.reoptimisations = corrections, reoptimisations
         self.scale = np.linalg.norm(jacobian, axis=0)
         self.scale[self.scale == 0] = 1.0
         info = (jacobian / self.scale).T @ (jacobian / self.scale)
@@ -276,11 +299,49 @@ class _Profile:
                 change = np.linalg.pinv(jo.T @ jo, rcond=RANK_TOLERANCE, hermitian=True) @ pull / scale
                 delta[others, m] -= np.where(np.isfinite(change), change, 0.0)
         residuals = self.residual_of(delta)
+        for _ in range(self.reoptimisations):
+            delta, residuals = self._reoptimised(pairs, delta, residuals)
         with np.errstate(all="ignore"):
-            rise = np.sum(residuals**2, axis=0) - self.residual @ self.residual - 2 * self.gradient @ delta
-            ratios = rise / quadratic
+            ratios = (self._cost(residuals, delta) - self.residual @ self.residual) / quadratic
         ratios[~np.isfinite(ratios)] = np.inf
         return ratios
+
+    def _cost(self, residuals: np.ndarray, delta: np.ndarray) -> np.ndarray:
+        """The profiled cost at each column: |r|^2 less the rest of the record's linear pull."""
+        with np.errstate(all="ignore"):
+            return np.sum(residuals**2, axis=0) - 2 * self.gradient @ delta
+
+    def _reoptimised(self, pairs: list[tuple[int, float]], delta: np.ndarray,
+                     residuals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """One Gauss-Newton step of the other unknowns at every probe with the probe's own
+        Jacobian (forward differences, all probes in one batch of runs), kept where it lowers
+        the profiled cost."""
+        n = delta.shape[0]
+        with np.errstate(all="ignore"):
+            sigma = np.sqrt(self.residual @ self.residual / max(self.residual.size, 1))
+            steps = FD_STEP * sigma * np.sqrt(np.abs(np.diag(self.inverse)))
+        steps = np.where(np.isfinite(steps) & (steps > 0), steps, 1e-6)
+        others = [np.flatnonzero(np.arange(n) != j) for j, _ in pairs]
+        shifted = np.hstack([delta[:, [m]] + np.eye(n)[:, o] * steps[o] for m, o in enumerate(others)])
+        moved = self.residual_of(shifted)
+        candidate = delta.copy()
+        column = 0
+        for m, o in enumerate(others):
+            jac = (moved[:, column : column + o.size] - residuals[:, [m]]) / steps[o]
+            column += o.size
+            if not (np.all(np.isfinite(jac)) and np.all(np.isfinite(residuals[:, m]))):
+                continue  # the model cannot be run near this probe: its value stands
+            scale = np.linalg.norm(jac, axis=0)
+            scale[scale == 0] = 1.0
+            js = jac / scale
+            pull = js.T @ residuals[:, m] - self.gradient[o] / scale
+            change = np.linalg.pinv(js.T @ js, rcond=RANK_TOLERANCE, hermitian=True) @ pull / scale
+            candidate[o, m] -= np.where(np.isfinite(change), change, 0.0)
+        tried = self.residual_of(candidate)
+        better = self._cost(tried, candidate) < self._cost(residuals, delta)
+        delta, residuals = delta.copy(), residuals.copy()
+        delta[:, better], residuals[:, better] = candidate[:, better], tried[:, better]
+        return delta, residuals
 
 
 def correlation_of(cov: np.ndarray) -> np.ndarray:
