@@ -2,14 +2,14 @@
 
 Importing matplotlib and drawing a figure take about as long as a stepped simulation and its
 tables (``dipfit simulate``: 0.5 s of imports and 0.3-0.4 s a figure, against 0.4 s of
-simulation and 0.15 s of CSV). A [`Figures`][dipfit._drawing.Figures] opened with
+simulation and 0.15 s of CSV). A ``Figures`` opened with
 ``parallel=True`` forks a worker that imports ``dipfit.plots`` while the caller simulates; each
 figure handed to it is then drawn by a process of its own, forked from the worker (matplotlib
 already imported), while the caller writes its tables. On the two cores of a small machine the
 figures cost the command little more than the longest of them.
 
 Nothing is left half-done. The workers write only the files they are given (the command's
-staging folder); [`close`][dipfit._drawing.Figures.close] returns once every figure is written
+staging folder); ``close`` returns once every figure is written
 and raises the first failure (an ``OSError`` as itself, so that a full disk is the command's
 one-line error); leaving the ``with`` block on an exception (Ctrl-C included) kills the workers
 (their own process group, so no grandchild outlives them) and reaps them before the caller's
@@ -58,7 +58,7 @@ _DRAWING_AT_ONCE = _forking.processes()
 
 def can_fork() -> bool:
     """Whether figures can be drawn in forked workers here: where work can be forked
-    ([`dipfit._forking.can_fork`][dipfit._forking.can_fork]: Linux, one Python thread) and
+    (``dipfit._forking.can_fork``: Linux, one Python thread) and
     pyplot is not imported."""
     return _forking.can_fork() and "matplotlib.pyplot" not in sys.modules
 
@@ -301,11 +301,11 @@ def _raise(status: dict, figure_names: list[str]) -> None:
 
 
 class Figures:
-    """Figures to draw, in forked workers (``parallel=True`` where [`can_fork`][dipfit._drawing.can_fork])
+    """Figures to draw, in forked workers (``parallel=True`` where ``can_fork``)
     or at once in this process.
 
     Use as ``with Figures(parallel=True) as figures: figures.draw(path, "steps_figure", steps)``;
-    the block's end waits for every figure ([`close`][dipfit._drawing.Figures.close]).
+    the block's end waits for every figure (``close``).
 
     Parameters
     ----------

@@ -3,7 +3,7 @@
 A fit's profile checks (one a step, 0.5-0.7 s each on the 12-step trial) are independent and
 use CasADi's compiled functions and NumPy on arrays the process already holds. Forked, each child
 inherits them without pickling or rebuilding; only the (small) answers come back, pickled
-through a pipe from a process of our own. [`fork_map`][dipfit._forking.fork_map] falls back to a
+through a pipe from a process of our own. ``fork_map`` falls back to a
 plain loop where forking is not safe: not Linux, another Python thread running (a notebook's
 kernel, a Dask or joblib worker's threads), or one core.
 
@@ -27,7 +27,7 @@ from collections.abc import Callable, Iterator, Sequence
 __all__ = ["Background", "background", "can_fork", "fork", "fork_map", "in_share_of", "processes", "read_to_end"]
 
 #: The cores this process's forks may use, where it is one of a pool's workers side by side on
-#: this machine ([`in_share_of`][dipfit._forking.in_share_of]); None: all of its cores.
+#: this machine (``in_share_of``); None: all of its cores.
 _share: int | None = None
 
 
@@ -126,7 +126,7 @@ def _child(work: Callable, read_fd: int, write_fd: int) -> None:
 
 
 class Background:
-    """``fn()`` running in a forked child ([`background`][dipfit._forking.background])."""
+    """``fn()`` running in a forked child (``background``)."""
 
     def __init__(self, pid: int, fd: int) -> None:
         self.pid, self.fd = pid, fd
@@ -224,7 +224,7 @@ def fork_map(fn: Callable, items: Sequence, *, jobs: int | None = None,
         The work, in order.
     jobs : int, optional
         Processes at most, this one included; default one a core
-        ([`processes`][dipfit._forking.processes]).
+        (``processes``).
     weights : sequence of float, optional
         Each item's expected cost: the shares are balanced by it (the largest item first to the
         least loaded share). Default: every ``jobs``-th item to the same share.

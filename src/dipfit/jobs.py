@@ -76,7 +76,7 @@ def run_simulation(
         do not build it (the summary still records ``saturation`` and ``strategy`` as given).
     figures : dipfit._drawing.Figures, optional
         Where the figures are drawn: ``dipfit simulate`` passes the forked workers it started
-        before its imports ([`dipfit._drawing`][dipfit._drawing]), which draw them while the
+        before its imports (``dipfit._drawing``), which draw them while the
         tables are written; closed (every figure written) before this returns. Default: drawn
         in this process. The files are the same.
 
@@ -282,7 +282,7 @@ def run_fit(trial: Trial, out: str | Path, *, saturation: bool = True, frequenci
 
 def _write_fit(table, out: Path):
     """gains.csv, correlations.csv, the figures and summary.json of a fit. The step figures are
-    drawn by forked processes ([`dipfit._drawing`][dipfit._drawing], where it is safe) while this
+    drawn by forked processes (``dipfit._drawing``, where it is safe) while this
     process writes the tables and draws the gains (benchmarks/bench_fit.py: the 12 step figures
     4.2 s so, 5.8 s in one process)."""
     from dipfit.plots import gains_figure, save

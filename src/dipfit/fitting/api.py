@@ -758,8 +758,8 @@ def _profile_checked(loop: ClosedLoop, step: Step, result: FitResult, *, x0_free
 
 def _profile_checked_all(loop: ClosedLoop, steps: list[Step], results: list[FitResult],
                          x0_free: list[bool]) -> list[FitResult]:
-    """[`_profile_checked`][dipfit.fitting.api._profile_checked] of every step, shared by this
-    process and forked ones (one a core, [`dipfit._forking`][dipfit._forking]), balanced by the
+    """``_profile_checked`` of every step, shared by this
+    process and forked ones (one a core, ``dipfit._forking``), balanced by the
     steps' samples: the steps' checks are independent."""
     outcomes = fork_map(lambda job: _profile_outcome(loop, *job),
                         [(step, r, free) for step, r, free in zip(steps, results, x0_free, strict=True)],
@@ -1044,7 +1044,7 @@ def _neighbours(results: list[FitResult], k: int) -> list[FitResult | None]:
 
 
 def _needing_starts(results: list[FitResult]) -> list[int]:
-    """The steps that need further starts ([`_needs_starts`][dipfit.fitting.api._needs_starts])."""
+    """The steps that need further starts (``_needs_starts``)."""
     return [k for k in range(len(results)) if _needs_starts(results[k], _neighbours(results, k))]
 
 
