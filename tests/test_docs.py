@@ -122,3 +122,31 @@ def test_no_sphinx_roles_left_in_docstrings():
     hits = [f"{path.relative_to(SRC)}:{n}" for path in SRC.rglob("*.py")
             for n, line in enumerate(path.read_text().splitlines(), 1) if roles.search(line)]
     assert not hits, hits
+
+
+# A mkdocs cross-reference, ``[text][dipfit.path]`` or ``[dipfit.path][]``: its target path.
+_REFERENCE = re.compile(r"\]\[\s*(dipfit\.[\w.]+)\s*\]|\[`?(dipfit\.[\w.]+)`?\]\[\]")
+
+
+def private_references(text):
+    """(line, target) of every cross-reference in text whose target has a private part."""
+    found = []
+    for m in _REFERENCE.finditer(text):
+        target = m.group(1) or m.group(2)
+        if any(part.startswith("_") for part in target.split(".")):
+            found.append((text.count("\n", 0, m.start()) + 1, target))
+    return found
+
+
+def test_no_docstring_links_a_private_name():
+    # The API reference documents no private name, so a link to one stops the strict docs build.
+    hits = [f"{path.relative_to(SRC)}:{line} {target}" for path in sorted(SRC.rglob("*.py"))
+            for line, target in private_references(path.read_text())]
+    assert not hits, "link these as plain ``text``, not a cross-reference:\n" + "\n".join(hits)
+
+
+def test_the_private_reference_checker_catches_each_form():
+    text = ("see [`dipfit._drawing`][dipfit._drawing] and [f][dipfit.fitting.api._profile_checked]\n"
+            "or [dipfit._forking.fork_map][], not [`dipfit.fit`][dipfit.fit] nor ``dipfit._drawing``")
+    assert private_references(text) == [(1, "dipfit._drawing"), (1, "dipfit.fitting.api._profile_checked"),
+                                         (2, "dipfit._forking.fork_map")]
