@@ -50,6 +50,9 @@ def test_body_json_round_trips_through_subject(tmp_path, capsys):
         (["simulate", "--periods", "nan", "--out", "o"], ["--periods nan: give at least 2"]),
         (["fit", "t.csv", "--jobs", "100000", "--out", "o"], ["--jobs", "'100000'", "four per CPU"]),
         (["fit", "t.csv", "--jobs", "0", "--out", "o"], ["--jobs", "'0'", "from 1 to"]),
+        # 10^9 starts filled 8 GB of memory before the first solve
+        (["fit", "t.csv", "--starts", "1000000000", "--out", "o"], ["--starts", "'1000000000'", "from 0 to 64"]),
+        (["fit", "t.csv", "--starts", "-1", "--out", "o"], ["--starts", "'-1'", "from 0 to 64"]),
     ],
 )
 def test_bad_input_is_one_line_without_traceback(args, words):
@@ -61,6 +64,15 @@ def test_bad_input_is_one_line_without_traceback(args, words):
     assert "Traceback" not in result.stderr
     for word in words:
         assert word in lines[0]
+
+
+def test_fit_options_refuse_the_starts_the_command_refuses():
+    from dipfit.fitting import FitError, FitOptions
+
+    assert FitOptions(starts=0).starts == 0 and FitOptions(starts=64).starts == 64
+    for starts in (65, 1_000_000_000, -1, 2.5):
+        with pytest.raises(FitError, match=f"FitOptions.starts = {starts}: .*from 0 to 64"):
+            FitOptions(starts=starts)
 
 
 def test_simulate_writes_the_contracted_files(tmp_path):

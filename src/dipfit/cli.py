@@ -20,7 +20,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from dipfit._names import BOS_NAMES, GAIN_NAMES, PASSIVE, PASSIVE_MODELS, STRATEGY_NAMES, STUDY_NAMES
+from dipfit._names import BOS_NAMES, GAIN_NAMES, MAX_STARTS, PASSIVE, PASSIVE_MODELS, STRATEGY_NAMES, STUDY_NAMES
 from dipfit.anthropometrics import PAPER_SUBJECT, Body
 from dipfit.errors import CommandError, DipfitError
 
@@ -111,13 +111,14 @@ def _frequencies(text: str) -> list[float]:
     return values
 
 
-def _count(text: str) -> int:
+def _starts(text: str) -> int:
+    """--starts: 0 to MAX_STARTS space-filling starts a step (each a solve of its own)."""
     try:
         value = int(text)
     except ValueError:
         value = -1
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{text!r}: give a whole number, 0 or more")
+    if not 0 <= value <= MAX_STARTS:
+        raise argparse.ArgumentTypeError(f"{text!r}: give a whole number of starts from 0 to {MAX_STARTS}")
     return value
 
 
@@ -421,9 +422,9 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--mode", choices=["auto", "whole-trial", "per-step"], default="auto",
                      help="whole-trial: one NLP over the continuous record; per-step: each step on its own; "
                           "auto (default): whole-trial for a continuous stepped record")
-    fit.add_argument("--starts", type=_count, default=4, metavar="N",
+    fit.add_argument("--starts", type=_starts, default=4, metavar="N",
                      help="space-filling starts tried where a step fails, ends on a bound or disagrees with its "
-                          "neighbours (default 4)")
+                          f"neighbours, 0 to {MAX_STARTS} (default 4)")
     fit.add_argument("--jobs", type=_jobs, default=1, metavar="N", help="parallel workers for the further starts")
     fit.add_argument("--shared", type=_parameter_names, metavar="NAMES",
                      help="whole-trial fit with these parameters common to all steps, e.g. "

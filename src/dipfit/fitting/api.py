@@ -44,7 +44,7 @@ import pandas as pd
 from dipfit._compile import evaluate
 from dipfit._forking import background, fork_map
 from dipfit._interrupt import watching
-from dipfit._names import PASSIVE
+from dipfit._names import MAX_STARTS, PASSIVE
 from dipfit.controller import GAIN_NAMES, ClosedLoop, Gains, GivenShare, Takeover
 from dipfit.controller.passive import passive_by_name
 from dipfit.errors import FitError, UsageError
@@ -143,7 +143,8 @@ class FitOptions:
     acceptable_constr_viol_tol: float = 1e-8
     starts: int = 4
     """Space-filling starts within the bounds, tried (with both neighbours' estimates and the
-    body's defaults) where a step fails, ends on a bound or disagrees with its neighbours."""
+    body's defaults) where a step fails, ends on a bound or disagrees with its neighbours; 0 to
+    64."""
     further_starts: bool = True
     """Retry the steps that need it (above); False keeps each step's one start (a comparison of
     candidate models, where a wrong model's local minima do not change the choice)."""
@@ -174,9 +175,11 @@ class FitOptions:
                 raise FitError(f"FitOptions.{name} = {getattr(self, name)}: must be positive")
         if not self.damping or not all(np.isfinite(d) and d >= 0 for d in self.damping):
             raise FitError(f"FitOptions.damping = {self.damping}: give one or more non-negative numbers")
-        for name in ("max_iter", "starts", "jobs", "acceptable_iter"):
+        for name in ("max_iter", "jobs", "acceptable_iter"):
             if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < (1 if name == "jobs" else 0):
                 raise FitError(f"FitOptions.{name} = {getattr(self, name)}: must be a whole number")
+        if int(self.starts) != self.starts or not 0 <= self.starts <= MAX_STARTS:
+            raise FitError(f"FitOptions.starts = {self.starts}: give a whole number of starts from 0 to {MAX_STARTS}")
 
     def ipopt_options(self) -> tuple:
         """The Ipopt options of a solve: MUMPS settings, the termination fields, then ``ipopt``.
