@@ -44,7 +44,7 @@ import pandas as pd
 from dipfit._compile import evaluate
 from dipfit._forking import background, fork_map
 from dipfit._interrupt import watching
-from dipfit._names import PASSIVE
+from dipfit._names import MAX_STARTS, PASSIVE
 from dipfit.controller import GAIN_NAMES, ClosedLoop, Gains, GivenShare, Takeover
 from dipfit.controller.passive import passive_by_name
 from dipfit.errors import FitError, UsageError
@@ -143,7 +143,8 @@ class FitOptions:
     acceptable_constr_viol_tol: float = 1e-8
     starts: int = 4
     """Space-filling starts within the bounds, tried (with both neighbours' estimates and the
-    body's defaults) where a step fails, ends on a bound or disagrees with its neighbours."""
+    body's defaults) where a step fails, ends on a bound or disagrees with its neighbours; 0 to
+    64."""
     further_starts: bool = True
     """Retry the steps that need it (above); False keeps each step's one start (a comparison of
     candidate models, where a wrong model's local minima do not change the choice)."""
@@ -174,9 +175,11 @@ class FitOptions:
                 raise FitError(f"FitOptions.{name} = {getattr(self, name)}: must be positive")
         if not self.damping or not all(np.isfinite(d) and d >= 0 for d in self.damping):
             raise FitError(f"FitOptions.damping = {self.damping}: give one or more non-negative numbers")
-        for name in ("max_iter", "starts", "jobs", "acceptable_iter"):
+        for name in ("max_iter", "jobs", "acceptable_iter"):
             if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < (1 if name == "jobs" else 0):
                 raise FitError(f"FitOptions.{name} = {getattr(self, name)}: must be a whole number")
+        if int(self.starts) != self.starts or not 0 <= self.starts <= MAX_STARTS:
+            raise FitError(f"FitOptions.starts = {self.starts}: give a whole number of starts from 0 to {MAX_STARTS}")
 
     def ipopt_options(self) -> tuple:
         """The Ipopt options of a solve: MUMPS settings, the termination fields, then ``ipopt``.
@@ -758,8 +761,8 @@ def _profile_checked(loop: ClosedLoop, step: Step, result: FitResult, *, x0_free
 
 def _profile_checked_all(loop: ClosedLoop, steps: list[Step], results: list[FitResult],
                          x0_free: list[bool]) -> list[FitResult]:
-    """[`_profile_checked`][dipfit.fitting.api._profile_checked] of every step, shared by this
-    process and forked ones (one a core, [`dipfit._forking`][dipfit._forking]), balanced by the
+    """``_profile_checked`` of every step, shared by this
+    process and forked ones (one a core, ``dipfit._forking``), balanced by the
     steps' samples: the steps' checks are independent."""
     outcomes = fork_map(lambda job: _profile_outcome(loop, *job),
                         [(step, r, free) for step, r, free in zip(steps, results, x0_free, strict=True)],
@@ -1044,7 +1047,7 @@ def _neighbours(results: list[FitResult], k: int) -> list[FitResult | None]:
 
 
 def _needing_starts(results: list[FitResult]) -> list[int]:
-    """The steps that need further starts ([`_needs_starts`][dipfit.fitting.api._needs_starts])."""
+    """The steps that need further starts (``_needs_starts``)."""
     return [k for k in range(len(results)) if _needs_starts(results[k], _neighbours(results, k))]
 
 
