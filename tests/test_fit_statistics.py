@@ -15,6 +15,7 @@ from scipy.signal import butter, freqz
 from dipfit.fitting.statistics import (
     MAX_PROFILE_WIDENING,
     PROFILE_PROBES,
+    bound_coupling,
     covariance,
     effective_noise_variance,
     profile_check,
@@ -278,3 +279,47 @@ def test_a_decay_too_fast_for_the_samples_is_not_identifiable():
                                                np.ones(1, bool))
     assert nonlinear[0] and widening[0] > MAX_PROFILE_WIDENING
     assert np.all(ratio[0, 1::2] < 1) and np.all(ratio[0, 0::2] > 1)  # flat for faster decays, steep for slower
+
+
+def test_a_bounds_correlated_partner_gets_the_released_standard_error_and_it_covers():
+    # Two unknowns whose columns are correlated at r = 0.95, the first held on a bound 3 standard
+    # errors from its truth. Over 400 seeds the partner's own standard error (the first taken as
+    # known) under-covers badly; the released one, computed independently here as the 2x2
+    # least-squares covariance, is what bound_coupling reports, and its z has a spread near 1
+    # about the bias the held bound causes.
+    rng = np.random.default_rng(11)
+    n, sigma = 400, 0.1
+    base = rng.normal(size=n)
+    jac = np.column_stack([base, 0.95 * base + np.sqrt(1 - 0.95**2) * rng.normal(size=n)])
+    truth = np.array([1.0, 2.0])
+    full = sigma**2 * np.linalg.inv(jac.T @ jac)
+    held_first = truth[0] - 3 * np.sqrt(full[0, 0])  # the bound, below the truth
+    z_own, z_released = [], []
+    for seed in range(400):
+        y = jac @ truth + np.random.default_rng([5, seed]).normal(0, sigma, n)
+        second = jac[:, 1] @ (y - jac[:, 0] * held_first) / (jac[:, 1] @ jac[:, 1])
+        residual = jac @ np.array([held_first, second]) - y
+        at_bound = np.array([True, False])
+        cov, _, _ = covariance(jac, residual, ~at_bound)
+        coupled, released_se = bound_coupling(jac, residual, at_bound, cov)
+        assert not coupled[1] or np.sqrt(full[1, 1] / cov[1, 1]) > 2
+        assert np.isnan(released_se[0])
+        np.testing.assert_allclose(released_se[1], np.sqrt(full[1, 1]), rtol=0.2)  # sigma from 400 residuals
+        z_own.append((second - truth[1]) / np.sqrt(cov[1, 1]))
+        z_released.append((second - truth[1]) / released_se[1])
+    # Held at 3 SE off, the partner is biased by r * 3 of its released SE (2.85) and its own SE
+    # is sqrt(1 - r^2) = 0.31 of the released: z about 9 with its own, about 3 with the released.
+    assert np.mean(np.abs(z_own)) > 2.5 * np.mean(np.abs(z_released))
+    assert abs(np.std(z_released) - np.sqrt(1 - 0.95**2)) < 0.05  # the noise part, in released SEs
+
+
+def test_unknowns_without_a_strong_partner_on_a_bound_keep_their_own_errors():
+    rng = np.random.default_rng(2)
+    jac = rng.normal(size=(300, 3))  # nearly orthogonal columns
+    residual = rng.normal(0, 0.1, 300)
+    at_bound = np.array([True, False, False])
+    cov, _, _ = covariance(jac, residual, ~at_bound)
+    coupled, released_se = bound_coupling(jac, residual, at_bound, cov)
+    assert not coupled.any() and np.all(np.isnan(released_se))
+    coupled, released_se = bound_coupling(jac, residual, np.zeros(3, bool), cov)
+    assert not coupled.any() and np.all(np.isnan(released_se))

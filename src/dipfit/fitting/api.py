@@ -53,6 +53,7 @@ from dipfit.fitting.problem import Bounds, Record, ShareSchedule, Step, estimate
 from dipfit.fitting.statistics import (
     MAX_LOWBAND_EXCESS,
     MAX_RELATIVE_SE,
+    bound_coupling,
     correlation_of,
     covariance,
     effective_noise_variance,
@@ -79,9 +80,6 @@ IPOPT_STATUS = {
     "Maximum_CpuTime_Exceeded": "stopped at the time limit",
 }
 SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
-#: A free parameter whose standard error grows more than this factor when the parameters on
-#: their bounds are freed too is "not_identifiable": the bound, not the data, holds it.
-BOUND_COUPLING = 2.0
 #: Seconds between two progress reports of the same solve.
 REPORT_EVERY_S = 5.0
 #: Iterations a solve usually takes (the estimate of the time left before it has its own).
@@ -615,12 +613,9 @@ def _assess(problem: _Problem, solved: _Solved, seconds: float, starts: int, agr
                                                      np.zeros(n_unknowns, bool)))
     # A parameter whose standard error grows more than BOUND_COUPLING-fold once the parameters on
     # bounds are freed is held by a bound, not by the data: it is not identifiable either.
-    coupled = np.zeros(n_unknowns, bool)
-    if finite and at_bound.any():
-        cov_all, _, _ = covariance(jacobian, residual, np.ones(n_unknowns, bool), noise_variance=noise_variance)
-        with np.errstate(all="ignore"):
-            ratio = np.sqrt(np.diag(cov_all)) / np.sqrt(np.diag(cov))
-        coupled = ~at_bound & ~(ratio <= BOUND_COUPLING)
+    # A bound's strongly correlated partners get the released problem's standard error.
+    coupled, released_se = (bound_coupling(jacobian, residual, at_bound, cov, noise_variance=noise_variance)
+                            if finite else (np.zeros(n_unknowns, bool), np.full(n_unknowns, np.nan)))
     event_se = {problem.event_index[c]: float(np.sqrt(cov[n_x0 + lay.events[c], n_x0 + lay.events[c]]))
                 for c in range(len(problem.events))}
     event_edge = {problem.event_index[c]: bool(at_bound[n_x0 + lay.events[c]]) for c in range(len(problem.events))}
@@ -642,6 +637,8 @@ def _assess(problem: _Problem, solved: _Solved, seconds: float, starts: int, agr
             cov_p = cov[np.ix_(index, index)]
             with np.errstate(all="ignore"):
                 se = np.sqrt(np.diag(cov_p))
+            released = ~np.isnan(released_se[index])
+            se = np.where(released, np.fmax(se, released_se[index]), se)
             estimate = s_all[k] * p_ref
             flags = {}
             for j, name in enumerate(names):
@@ -688,7 +685,8 @@ def _assess(problem: _Problem, solved: _Solved, seconds: float, starts: int, agr
                        "x0": nodes[:, sel[0]], "nodes": nodes[:, sel],
                        "shared": [names[j] for j in problem.shared],
                        "estimate_if_failed": None if success else estimate,
-                       "schedule": schedule, "event_se_s": event_se, "event_at_window_edge": event_edge},
+                       "schedule": schedule, "event_se_s": event_se, "event_at_window_edge": event_edge,
+                       "se_bound_released": [names[j] for j in range(npar) if released[j]]},
                 names=names, passive=dict(zip(names[8:], estimate[8:].tolist(), strict=True)) if success else {},
             ))
     return results

@@ -29,12 +29,15 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = [
+    "BOUND_COUPLING",
+    "BOUND_PARTNER_CORRELATION",
     "FLAGS",
     "MAX_PROFILE_WIDENING",
     "MAX_RELATIVE_SE",
     "PROFILE_PROBES",
     "RANK_TOLERANCE",
     "WHITENESS_ALPHA",
+    "bound_coupling",
     "covariance",
     "effective_noise_variance",
     "information_criteria",
@@ -84,6 +87,14 @@ PROFILE_CORRECTIONS = 1
 #: cost's rise is overstated: the profile looks steep where the data hold a second solution (a
 #: per-step fit of a saturated 54 kg twin's kd_hip, 6.3 standard errors from the truth, ok).
 PROFILE_REOPTIMISATIONS = 1
+#: A free unknown whose standard error grows more than this factor when the unknowns on their
+#: bounds are freed too is "not_identifiable": the bound, not the data, holds it.
+BOUND_COUPLING = 2.0
+#: A free unknown correlated at least this strongly (|r|, with the bounds released) with one on
+#: its bound gets the released problem's standard error: with the partner held, its own is
+#: computed as if the partner were known (a 63 kg subject's damping_ankle, r = -0.96 with
+#: kd_ankle on its lower bound: 31.7 +- 2.96, the truth 45, 4.5 standard errors away).
+BOUND_PARTNER_CORRELATION = 0.9
 #: Forward-difference step of the re-optimisation's Jacobian, in standard errors of each unknown.
 FD_STEP = 0.1
 
@@ -342,6 +353,49 @@ class _Profile:
         delta, residuals = delta.copy(), residuals.copy()
         delta[:, better], residuals[:, better] = candidate[:, better], tried[:, better]
         return delta, residuals
+
+
+def bound_coupling(jacobian: np.ndarray, residual: np.ndarray, at_bound: np.ndarray, cov: np.ndarray, *,
+                   noise_variance: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(coupled, released_se): what the unknowns on their bounds do to the free ones' errors.
+
+    ``cov`` is the covariance with the unknowns on their bounds held
+    ([`covariance`][dipfit.fitting.statistics.covariance] with them not free): a free unknown's
+    standard error there is computed as if its partners on bounds were known. With the bounds
+    released (every unknown free, the same Jacobian):
+
+    - ``coupled``: free unknowns whose standard error grows more than ``BOUND_COUPLING``-fold:
+      the bound, not the data, holds them (flagged ``not_identifiable``);
+    - ``released_se``: for free unknowns correlated at least ``BOUND_PARTNER_CORRELATION``
+      (|r|, released) with an unknown on its bound, the released problem's standard error (inf
+      where it is undetermined there); NaN for the others, which keep their own.
+
+    Parameters
+    ----------
+    jacobian, residual, noise_variance
+        As for [`covariance`][dipfit.fitting.statistics.covariance].
+    at_bound : numpy.ndarray of bool (n_unknowns,)
+        The unknowns on a bound.
+    cov : numpy.ndarray (n_unknowns, n_unknowns)
+        The covariance with those held.
+
+    Returns
+    -------
+    (numpy.ndarray of bool (n_unknowns,), numpy.ndarray (n_unknowns,))
+    """
+    at_bound = np.asarray(at_bound, bool)
+    n = at_bound.size
+    coupled, released_se = np.zeros(n, bool), np.full(n, np.nan)
+    if not at_bound.any():
+        return coupled, released_se
+    released, _, _ = covariance(jacobian, residual, np.ones(n, bool), noise_variance=noise_variance)
+    with np.errstate(all="ignore"):
+        wide = np.sqrt(np.diag(released))
+        coupled = ~at_bound & ~(wide / np.sqrt(np.diag(cov)) <= BOUND_COUPLING)
+    partnered = ~at_bound & np.any(np.abs(np.nan_to_num(correlation_of(released)[:, at_bound]))
+                                   >= BOUND_PARTNER_CORRELATION, axis=1)
+    released_se[partnered] = np.where(np.isfinite(wide[partnered]), wide[partnered], np.inf)
+    return coupled, released_se
 
 
 def correlation_of(cov: np.ndarray) -> np.ndarray:
