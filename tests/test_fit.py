@@ -301,9 +301,11 @@ def test_a_step_that_cannot_determine_a_parameter_flags_it(dip):
     assert fitted.success
     flagged = [name for name, flag in fitted.flags.items() if flag == "not_identifiable"]
     assert flagged
-    for name in flagged:
+    widening = fitted.extra["profile_widening"]
+    for name in flagged:  # by its standard error, or by its re-optimised profile (not quadratic)
         k = GAIN_NAMES.index(name)
-        assert not np.isfinite(fitted.se[k]) or fitted.se[k] > 0.5 * fitted.gains.to_vector()[k]
+        assert (not np.isfinite(fitted.se[k]) or fitted.se[k] > 0.5 * fitted.gains.to_vector()[k]
+                or not widening[k] <= MAX_PROFILE_WIDENING)
     assert np.all(np.nan_to_num(np.abs(fitted.correlation)) <= 1.0)
 
 

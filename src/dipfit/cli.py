@@ -507,13 +507,6 @@ class _progress:
     def __init__(self, description: str) -> None:
         from dipfit.progress import for_terminal
 
-        if sys.stderr.isatty():
-            # tqdm's monitor thread (it only retunes bars updated too rarely) would be a second
-            # Python thread, and a fit's profile checks and figures are forked only without one
-            # (dipfit._forking, dipfit._drawing): the command owns its process, and turns it off.
-            from tqdm import tqdm
-
-            tqdm.monitor_interval = 0
         self.report = for_terminal(description)
 
     def __enter__(self):

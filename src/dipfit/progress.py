@@ -10,7 +10,9 @@ ready-made ones:
 - [`bar`][dipfit.progress.bar]: a tqdm progress bar with the elapsed time and an estimate of the
   time left, the messages printed above it (a terminal).
 
-The command line uses the bar when stderr is a terminal and lines otherwise.
+The command line uses the bar when stderr is a terminal and lines otherwise;
+[`watched`][dipfit.progress.watched] gives the bar where a person watches (a terminal or a
+notebook), which is what [`dipfit.fit`][dipfit.fitting.api.fit] shows by default.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ import sys
 from collections.abc import Callable
 from typing import TextIO
 
-__all__ = ["Progress", "bar", "lines", "silent"]
+__all__ = ["Progress", "bar", "lines", "silent", "watched"]
 
 #: ``progress(done, total, message)``: ``done`` of ``total`` units finished (``total = 0``: a note).
 Progress = Callable[[int, int, str], None]
@@ -81,8 +83,12 @@ class bar:
 
         from tqdm.auto import tqdm
 
+        # tqdm's monitor thread (it only retunes bars updated too rarely) would be a second Python
+        # thread, and a fit's profile checks and figures are forked only without one: this bar's
+        # class has none, leaving tqdm's own setting alone.
+        quiet = type("MonitorlessTqdm", (tqdm,), {"monitor_interval": 0})
         width = shutil.get_terminal_size((100, 20)).columns or 100  # a pseudo-terminal may say 0
-        self._tqdm = tqdm(total=None, desc=description, file=stream or sys.stderr, unit="step", ncols=width,
+        self._tqdm = quiet(total=None, desc=description, file=stream or sys.stderr, unit="step", ncols=width,
                           bar_format="{desc}: {n_fmt}/{total_fmt} |{bar}| {elapsed}<{remaining} {postfix}",
                           leave=True, disable=False)
 
@@ -126,3 +132,31 @@ def for_terminal(description: str, stream: TextIO | None = None) -> lines | bar:
     if getattr(stream, "isatty", lambda: False)():
         return bar(description, stream)
     return lines()
+
+
+def _in_notebook() -> bool:
+    """Whether this process is a Jupyter kernel (IPython loaded with a kernel application)."""
+    ipython = sys.modules.get("IPython")
+    shell = getattr(ipython, "get_ipython", lambda: None)() if ipython is not None else None
+    return shell is not None and "IPKernelApp" in getattr(shell, "config", {})
+
+
+def watched(description: str, stream: TextIO | None = None) -> bar | None:
+    """A [`bar`][dipfit.progress.bar] where a person watches: ``stream`` (default stderr) is a
+    terminal, or this is a notebook's kernel; None elsewhere (scripts piped to files, workers).
+
+    Parameters
+    ----------
+    description : str
+        The bar's label.
+    stream : file, optional
+        The terminal to test (default ``sys.stderr``).
+
+    Returns
+    -------
+    bar or None
+    """
+    stream = stream or sys.stderr
+    if _in_notebook() or getattr(stream, "isatty", lambda: False)():
+        return bar(description, stream)
+    return None

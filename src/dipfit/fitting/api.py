@@ -64,7 +64,7 @@ from dipfit.fitting.statistics import (
 )
 from dipfit.limits import require_fit_memory
 from dipfit.model import DIP
-from dipfit.progress import Progress
+from dipfit.progress import Progress, watched
 
 __all__ = ["FitOptions", "FitResult", "GainTable", "fit", "fit_records", "fit_step", "parameter_bounds",
            "parameter_reference"]
@@ -80,6 +80,15 @@ IPOPT_STATUS = {
     "Maximum_CpuTime_Exceeded": "stopped at the time limit",
 }
 SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+#: Residual RMS [deg] below which a step's data count as noiseless: no motion capture resolves
+#: joint angles this finely (0.1 mm of marker noise over a 0.5 m segment is 0.01 deg), so the
+#: residual is the discretisation's, not a recording's noise, and its whiteness says nothing.
+NOISELESS_SD_DEG = 0.005
+#: Ipopt iterations of each attempt of FitOptions.damping but the last: a step whose Gauss-Newton
+#: steps cycle at a small damping goes on with a larger one instead of spending the whole
+#: FitOptions.max_iter there (a 54 kg twin's 0.10 Hz step: 100 iterations, 25 s, cycling at 1.0
+#: before converging in 16 with 10; the usual step converges in 10-40).
+ATTEMPT_ITERATIONS = 40
 #: Seconds between two progress reports of the same solve.
 REPORT_EVERY_S = 5.0
 #: Iterations a solve usually takes (the estimate of the time left before it has its own).
@@ -106,10 +115,12 @@ class _reporting:
         self.last = now
         per_iteration = (now - self.start) / count
         done = count + self.done
-        if done < TYPICAL_ITERATIONS:
-            left = f"about {(TYPICAL_ITERATIONS - done) * per_iteration:.0f} s left"
-        else:  # past the usual count: the honest figure is the bound the iteration limits set
-            left = f"at most {max(self.limit - done, 0) * per_iteration:.0f} s left (iteration limit {self.limit})"
+        # Before the usual count, that count; past it, as many again as done so far (a solve that
+        # has run n iterations is as likely to need n more as fewer), within the limits' bound:
+        # the estimate grows with the iterations seen, never by a jump to the bound.
+        expected = min(max(TYPICAL_ITERATIONS, 2 * done), self.limit)
+        left = (f"about {max(expected - done, 0) * per_iteration:.0f} s left (at most "
+                f"{max(self.limit - done, 0) * per_iteration:.0f} s: iteration limit {self.limit})")
         self.progress(0, 0, f"{self.label}: Ipopt iteration {done}, {now - self.start:.0f} s, {left}")
 
     def __exit__(self, *exc) -> None:
@@ -475,13 +486,26 @@ class _Problem:
             schedule = schedule.with_time(e, start + w[index] * spec.length)
         return schedule
 
-    def solver(self, damping: float):
-        """The Ipopt solver with this Levenberg-Marquardt damping (built once)."""
-        if damping not in self._solvers:
-            self._solvers[damping] = nlp.solver(self.loop, self.dt, tuple(self.p_ref), self.layout.sizes, self._runs,
-                                                self.n_steps, self.shared, self.options.ipopt_options(), self.events,
-                                                damping)
-        return self._solvers[damping]
+    def attempt_limits(self) -> tuple[int, ...]:
+        """Ipopt's iteration limit for each attempt of FitOptions.damping: ATTEMPT_ITERATIONS
+        (at most FitOptions.max_iter) for all but the last, which has max_iter; an ``ipopt``
+        max_iter of the options is every attempt's."""
+        given = dict(self.options.ipopt).get("max_iter")
+        last = int(given if given is not None else self.options.max_iter)
+        early = last if given is not None else min(last, ATTEMPT_ITERATIONS)
+        return tuple([early] * (len(self.options.damping) - 1) + [last])
+
+    def solver(self, damping: float, max_iter: int | None = None):
+        """The Ipopt solver with this Levenberg-Marquardt damping and iteration limit (built once)."""
+        key = (damping, max_iter)
+        if key not in self._solvers:
+            options = dict(self.options.ipopt_options())
+            if max_iter is not None:
+                options["max_iter"] = int(max_iter)
+            self._solvers[key] = nlp.solver(self.loop, self.dt, tuple(self.p_ref), self.layout.sizes, self._runs,
+                                            self.n_steps, self.shared, tuple(sorted(options.items())), self.events,
+                                            damping)
+        return self._solvers[key]
 
     def solve(self, w0: np.ndarray, start: int = 0, progress: Progress | None = None) -> _Solved:
         """Solve from w0 with the first damping of FitOptions.damping; where that does not converge,
@@ -489,9 +513,10 @@ class _Problem:
         ``progress`` (or the problem's own) hears of the iterations every few seconds."""
         iterations, best, w = 0, None, w0
         progress = progress or self.progress
-        for damping in self.options.damping:
-            solver = self.solver(damping)
-            limit = self.options.max_iter * len(self.options.damping)
+        limits = self.attempt_limits()
+        for damping, attempt_limit in zip(self.options.damping, limits, strict=True):
+            solver = self.solver(damping, attempt_limit)
+            limit = sum(limits)
             with watching() as interrupted, _reporting(progress, self.label, iterations, limit):
                 solution = solver(x0=w, lbx=self.lbw, ubx=self.ubw, lbg=0, ubg=0, p=self.data)
             interrupted.reraise()  # Ipopt swallows Ctrl-C: re-raise it (dipfit._interrupt)
@@ -653,6 +678,18 @@ def _assess(problem: _Problem, solved: _Solved, seconds: float, starts: int, agr
             aic, bic = information_criteria(rss, error.size, n_free)
             status, message = solved.status, IPOPT_STATUS.get(solved.status, solved.status)
             success = converged and finite
+            noiseless = bool(np.max(rmse) < np.radians(NOISELESS_SD_DEG)) if finite else False
+            # The real cause first: a model that misses the data (poor fit, residuals not white)
+            # before the step size its fitted gains would need.
+            if success and explained < options.min_explained:
+                success, status = False, "Rejected_Poor_Fit"
+                message = (f"rejected: the fitted model explains {100 * max(explained, 0):.0f} % of the angles' "
+                           f"variance (at least {100 * options.min_explained:.0f} % needed)")
+            elif success and not noiseless and not excess <= options.max_lowband_excess:
+                success, status = False, "Rejected_Model_Mismatch"
+                message = (f"rejected: the residuals are not white: {excess:.1f} times the noise's power at the "
+                           f"target's time scale (at most {options.max_lowband_excess:g}; Ljung-Box p = "
+                           f"{whiteness:.2g}): the model misses part of the dynamics (the saturation or the strategy?)")
             unstable = _unstable_discretisation(problem, b, nodes, sel, estimate) if success else None
             if unstable is not None:
                 # The fit's model is one RK4 step a sample: where it amplifies a decaying mode of
@@ -660,15 +697,9 @@ def _assess(problem: _Problem, solved: _Solved, seconds: float, starts: int, agr
                 success, status = False, "Rejected_Unstable_Step"
                 message = (f"rejected: {unstable}; resample the trial to at least "
                            f"{np.ceil(1.2 / unstable.largest_step / 10) * 10:.0f} Hz (Trial.resampled)")
-            elif success and explained < options.min_explained:
-                success, status = False, "Rejected_Poor_Fit"
-                message = (f"rejected: the fitted model explains {100 * max(explained, 0):.0f} % of the angles' "
-                           f"variance (at least {100 * options.min_explained:.0f} % needed)")
-            elif success and not excess <= options.max_lowband_excess:
-                success, status = False, "Rejected_Model_Mismatch"
-                message = (f"rejected: the residuals are not white: {excess:.1f} times the noise's power at the "
-                           f"target's time scale (at most {options.max_lowband_excess:g}; Ljung-Box p = "
-                           f"{whiteness:.2g}): the model misses part of the dynamics (the saturation or the strategy?)")
+            elif success and noiseless:
+                message = (f"{message}; noiseless data: no whiteness test (the fit's error is "
+                           f"{np.degrees(np.max(rmse)):.2g} deg)")
             share = record.stage_inputs(problem.schedule)[:, 4] if problem.schedule is not None else None
             results.append(FitResult(
                 frequency=step.frequency, success=success, status=status, message=message,
@@ -991,14 +1022,19 @@ def _further_starts(problem_starts: list[np.ndarray], result: FitResult, neighbo
 
 
 def _refit_step(loop: ClosedLoop, step: Step, schedule, bounds: Bounds, options: FitOptions, p_ref: np.ndarray,
-                current: FitResult, candidates: list[np.ndarray]) -> FitResult:
+                current: FitResult, candidates: list[np.ndarray], progress: Progress | None = None) -> FitResult:
     """A step refitted from further starts (SI), in turn, keeping the lowest converged cost; it
-    stops as soon as another start reaches the best solution again (within one standard error)."""
+    stops as soon as another start reaches the best solution again (within one standard error).
+    ``progress`` hears of each start (as a note) and of each solve's iterations."""
     started = time.perf_counter()
     problem = _Problem(loop, [Record.of_step(step, schedule)], schedule, (), bounds, options, p_ref)
     best, agreeing, tried, iterations = current, 1 if current.success else 0, 0, current.iterations
-    for start in candidates:
-        solved = problem.solve(problem.initial_w(np.asarray(start, float)[None, :] / p_ref))
+    for number, start in enumerate(candidates, start=1):
+        if progress is not None:
+            progress(0, 0, f"{step.frequency:.2f} Hz: further start {number} of at most {len(candidates)}, "
+                           f"{time.perf_counter() - started:.0f} s")
+        problem.label = f"{step.frequency:.2f} Hz, start {number}/{len(candidates)}"
+        solved = problem.solve(problem.initial_w(np.asarray(start, float)[None, :] / p_ref), progress=progress)
         tried += 1
         iterations += solved.iterations
         if solved.status not in SUCCESS_STATUSES:
@@ -1070,8 +1106,13 @@ def _with_more_starts(loop, steps, results, schedule, bounds, options, p_ref, pr
             delayed(_refit_job)((spec, step, schedule, bounds, options, p_ref, current, candidates))
             for step, current, candidates in jobs)
     else:
-        redone = [_refit_step(loop, step, schedule, bounds, options, p_ref, current, candidates)
-                  for step, current, candidates in jobs]
+        redone = []
+        for number, (step, current, candidates) in enumerate(jobs, start=1):
+            redone.append(_refit_step(loop, step, schedule, bounds, options, p_ref, current, candidates, progress))
+            if progress is not None:
+                r = redone[-1]
+                progress(number, len(jobs), f"further starts, {r.frequency:.2f} Hz: {r.starts} starts, "
+                                            f"{r.starts_agreeing} agreeing, {'ok' if r.success else r.status}")
     for k, new in zip(todo, redone, strict=True):
         results[k] = new
     return results
@@ -1088,7 +1129,7 @@ def _has_takeover(loop: ClosedLoop) -> bool:
 
 def fit(trial, *, steps=None, saturation: bool = True, strategy="takeover", mode: str = "auto", shared=None,
         bounds: Bounds | None = None, options: FitOptions | None = None, bos: str = "functional",
-        passive="linear", progress: Progress | None = None) -> GainTable:
+        passive="linear", progress="auto") -> GainTable:
     """Fit the closed loop to a trial: kp, kd, stiffness and damping per frequency step (eq. 4).
 
     Parameters
@@ -1121,8 +1162,10 @@ def fit(trial, *, steps=None, saturation: bool = True, strategy="takeover", mode
         fields). A nonlinear model's passive parameters are shared by all steps of the whole
         trial by default, and its ``FITTED`` fields (the cubic's stiffening and damping growth)
         are estimated beside the gains, with their own columns in the table.
-    progress : Progress, optional
-        Called after each step and during long solves.
+    progress : Progress or "auto" or False or None
+        Called after each step, during long solves and for each further start. ``"auto"``
+        (default): a progress bar where a person watches (a terminal or a notebook,
+        [`watched`][dipfit.progress.watched]), nothing elsewhere; ``False`` or None: silent.
 
     Returns
     -------
@@ -1145,6 +1188,25 @@ def fit(trial, *, steps=None, saturation: bool = True, strategy="takeover", mode
     UsageError
         If ``trial`` is neither a Trial nor a path.
     """
+    shown = None  # the bar this call shows, closed when it returns
+    if isinstance(progress, str):
+        if progress != "auto":
+            raise UsageError(f"progress = {progress!r}: give a callback progress(done, total, message), "
+                             "'auto' or False")
+        progress = shown = watched("fit")
+    elif progress is False:
+        progress = None
+    try:
+        return _fit_trial(trial, steps=steps, saturation=saturation, strategy=strategy, mode=mode, shared=shared,
+                          bounds=bounds, options=options, bos=bos, passive=passive, progress=progress)
+    finally:
+        if shown is not None:
+            shown.close()
+
+
+def _fit_trial(trial, *, steps, saturation: bool, strategy, mode: str, shared, bounds: Bounds | None,
+               options: FitOptions | None, bos: str, passive, progress: Progress | None) -> GainTable:
+    """[`fit`][dipfit.fitting.api.fit] with its progress callback resolved."""
     from pathlib import Path
 
     from dipfit.io.trial import Trial, read_trial
@@ -1208,8 +1270,9 @@ def fit(trial, *, steps=None, saturation: bool = True, strategy="takeover", mode
             results, schedule = _step_chain(loop, step_list, schedule, bounds, options, progress, 0, len(step_list))
         else:
             if whole:
-                _Problem(loop, [Record.of_steps(step_list)], None, _shared_index(loop, shared), bounds, options,
-                         parameter_reference(loop)).solver(options.damping[0])
+                prebuilt = _Problem(loop, [Record.of_steps(step_list)], None, _shared_index(loop, shared), bounds,
+                                    options, parameter_reference(loop))
+                prebuilt.solver(options.damping[0], prebuilt.attempt_limits()[0])
             results, _ = _step_chain(loop, step_list[:split], None, bounds, options, progress, 0, len(step_list))
             later = job.result()
             for k, r in enumerate(later, start=split):
@@ -1281,8 +1344,37 @@ def _whole_table(loop: ClosedLoop, record: Record, results: list[FitResult], pro
     k_free = len(problem.shared) + len(problem.layout.own) * problem.n_steps + nlp.NX
     aic, bic = information_criteria(rss, n_obs, k_free)
     results = _profile_checked_all(loop, record.steps, results, [k == 0 for k in range(len(results))])
+    results = [_agreement_checked(r) for r in results]
     return GainTable(results, mode="whole-trial", schedule=schedule, aic=aic, bic=bic,
                      seconds=time.perf_counter() - started, bounds=bounds, notes=notes, passive=loop.passive_name)
+
+
+#: A whole-trial estimate and the per-step one of the same step come from nearly the same samples:
+#: further apart than this many of the larger standard error, they are two solutions of the
+#: step's data, and no standard error tells which is the body's.
+AGREEMENT_SE = 2.0
+
+
+def _agreement_checked(result: FitResult) -> FitResult:
+    """``result`` (a whole-trial step) with the parameters ok in both it and its per-step fit
+    (``extra["per_step"]``) but further apart than AGREEMENT_SE standard errors flagged
+    ``not_identifiable``, named in ``extra["per_step_disagrees"]`` and in the message."""
+    per_step = result.extra.get("per_step")
+    if not result.success or per_step is None or not per_step.success:
+        return result
+    ours, theirs = result.vector(), per_step.vector()
+    with np.errstate(invalid="ignore"):
+        z = np.abs(ours - theirs) / np.fmax(result.se, per_step.se)
+    apart = [name for j, name in enumerate(result.names)
+             if result.flags[name] == "ok" and per_step.flags.get(name) == "ok" and not z[j] <= AGREEMENT_SE]
+    if not apart:
+        return replace(result, extra={**result.extra, "per_step_disagrees": []})
+    flags = {**result.flags, **dict.fromkeys(apart, "not_identifiable")}
+    said = ", ".join(f"{name} {ours[result.names.index(name)]:.4g} against {theirs[result.names.index(name)]:.4g}"
+                     for name in apart)
+    return replace(result, flags=flags, message=f"{result.message}; the per-step fit of this step found another "
+                   f"solution ({said}): not identifiable",
+                   extra={**result.extra, "per_step_disagrees": apart})
 
 
 #: Iterations the whole trial's first solve, from the body's defaults, may take before the
