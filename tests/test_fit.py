@@ -571,3 +571,59 @@ def test_saturated_twins_the_project_does_not_contain(tmp_path, seed):
                                      table=rng.choice(["winter", "deleva", "deleva-female"]))
     truth = Gains.from_vector(Gains.default_for(body).to_vector() * rng.uniform(0.75, 1.25, 8))
     check_saturated_twin(fit(twin_trial(tmp_path / "twin.csv", body, truth, seed=seed)), truth)
+
+
+def test_the_solve_gives_each_damping_but_the_last_a_share_of_the_iterations(dip):
+    # A step that converges takes the first attempt; one that cycles moves on to the next damping
+    # after ATTEMPT_ITERATIONS, and the last attempt keeps the whole FitOptions.max_iter.
+    from dipfit.fitting.api import ATTEMPT_ITERATIONS, _Problem, parameter_reference
+    from dipfit.fitting.problem import Record
+
+    step, _ = twin(dip, 0.3, saturation=False, periods=3)
+    loop = ClosedLoop(dip, saturation=False)
+    problem = _Problem(loop, [Record.of_step(step)], None, (), Bounds.physiological(dip.body), FitOptions(),
+                       parameter_reference(loop))
+    assert problem.attempt_limits() == (ATTEMPT_ITERATIONS, ATTEMPT_ITERATIONS, FitOptions().max_iter)
+    given = _Problem(loop, [Record.of_step(step)], None, (), Bounds.physiological(dip.body),
+                     FitOptions(ipopt=(("max_iter", 7),)), parameter_reference(loop))
+    assert given.attempt_limits() == (7, 7, 7)  # the user's Ipopt limit is every attempt's
+    capped = fit_step(step, loop=loop, options=FitOptions(max_iter=3, damping=(1.0, 10.0), further_starts=False))
+    assert capped.iterations <= 3 + 3
+
+
+def test_a_noiseless_step_is_not_tested_for_whiteness_and_says_so(dip):
+    # Without noise the residual is the discretisation's (the simulation's three RK4 steps a sample
+    # against the fit's one), far below any recording's noise: no mismatch verdict from it.
+    result = simulate(ClosedLoop(dip, saturation=False), stepped([0.3], periods=4), gains=TRUTH)
+    fitted = fit_step(Step(result.time, result.target, result.q, 0.3), loop=ClosedLoop(dip, saturation=False))
+    assert fitted.success, fitted.message
+    assert "noiseless data: no whiteness test" in fitted.message
+    assert max(fitted.rmse_deg) < 0.005
+
+
+def test_a_whole_trial_step_apart_from_its_per_step_fit_is_not_identifiable():
+    from dipfit.fitting.api import AGREEMENT_SE, _agreement_checked
+
+    names = tuple(GAIN_NAMES)
+    se = np.full(8, 10.0)
+    base = fit_result_like(np.full(8, 100.0), se, names)
+    near = fit_result_like(np.full(8, 100.0) + 0.5 * AGREEMENT_SE * se, se, names)
+    apart = fit_result_like(np.r_[100.0 + 1.5 * AGREEMENT_SE * 10.0, np.full(7, 100.0)], se, names)
+    agreed = _agreement_checked(replace(base, extra={"per_step": near}))
+    assert all(flag == "ok" for flag in agreed.flags.values()) and agreed.extra["per_step_disagrees"] == []
+    split = _agreement_checked(replace(base, extra={"per_step": apart}))
+    assert split.flags["kp_ankle"] == "not_identifiable" and split.extra["per_step_disagrees"] == ["kp_ankle"]
+    assert all(split.flags[n] == "ok" for n in names[1:])
+    assert "another solution" in split.message and "kp_ankle" in split.message
+
+
+def fit_result_like(values, se, names):
+    """A successful FitResult with these parameter values and standard errors, all ok."""
+    from dipfit.fitting.api import FitResult
+
+    return FitResult(frequency=0.3, success=True, status="Solve_Succeeded", message="converged",
+                     gains=Gains.from_vector(values), se=np.asarray(se, float), correlation=np.eye(8),
+                     flags=dict.fromkeys(names, "ok"), rmse_deg=(0.1, 0.1), cost=1.0, iterations=10, seconds=1.0,
+                     time=np.zeros(2), measured=np.zeros((2, 2)), fitted=np.zeros((2, 2)), noise_sd=0.001,
+                     starts=1, starts_agreeing=1, aic=0.0, bic=0.0, whiteness_p=0.5, lowband_excess=1.0,
+                     share=None, extra={}, names=names, passive={})

@@ -51,3 +51,26 @@ def test_the_commands_bar_on_a_terminal_starts_no_thread():
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
     assert result.stdout.split()[-2:] == ["1", "bar"]
+
+
+def test_a_fit_shows_a_bar_where_a_person_watches_and_nothing_elsewhere():
+    """dp.fit's default: a bar on a terminal (without tqdm's monitor thread, so the fit's
+    forks still run), nothing when stderr is a pipe."""
+    import subprocess
+    import sys
+
+    code = ("import os, pty, sys, threading\n"
+            "master, slave = pty.openpty()\n"
+            "if sys.argv[1] == 'terminal': sys.stderr = os.fdopen(slave, 'w')\n"
+            "from dipfit.progress import watched\n"
+            "shown = watched('fit')\n"
+            "if shown is not None:\n"
+            "    shown(1, 2, 'step 0.10 Hz: ok')\n"
+            "    threads = threading.active_count()\n"
+            "    shown.close()\n"
+            "    print('threads', threads)\n"
+            "print('shown', type(shown).__name__)\n")
+    for where, expected in (("terminal", ["threads", "1", "shown", "bar"]), ("pipe", ["shown", "NoneType"])):
+        result = subprocess.run([sys.executable, "-c", code, where], capture_output=True, text=True)
+        assert result.returncode == 0, result.stderr
+        assert result.stdout.split()[-len(expected):] == expected
