@@ -43,13 +43,16 @@ class Step:
     """One frequency step of a trial: samples of time [s], target [m] and joint angles [rad].
 
     ``start`` is the index of the step's first sample in its trial (None for a step on its own).
+    ``rate`` is the trial's sampling rate [Hz] when known (``Trial.fit_steps`` gives it): the
+    interval is then ``1 / rate`` exactly, the same for every step of the trial, rather than the
+    mean of the step's own intervals, which differ in the last digits from step to step.
 
     Raises
     ------
     FitError
         If ``time``, ``target`` and ``q`` (N, 2) differ in length, the frequency is not positive,
         the step lasts fewer than two periods (or has fewer than three samples), the samples are
-        not evenly spaced, or the sampling interval exceeds ``MAX_DT``.
+        not evenly spaced, the sampling interval exceeds ``MAX_DT`` or is not ``1 / rate``.
     """
 
     time: np.ndarray
@@ -57,6 +60,7 @@ class Step:
     q: np.ndarray
     frequency: float
     start: int | None = None
+    rate: float | None = None
 
     def __post_init__(self) -> None:
         self.time = np.asarray(self.time, float)
@@ -73,13 +77,22 @@ class Step:
         dt = np.diff(self.time)
         if np.any(np.abs(dt - dt.mean()) > 1e-6 * max(1.0, dt.mean())):
             raise FitError(f"step at {self.frequency} Hz: samples are not evenly spaced; resample first")
+        if self.rate is not None:
+            if not (np.isfinite(self.rate) and self.rate > 0):
+                raise FitError(f"step at {self.frequency} Hz: sampling rate {self.rate} must be positive, in Hz")
+            if abs(dt.mean() * self.rate - 1) > 1e-6:
+                raise FitError(f"step at {self.frequency} Hz is sampled every {dt.mean():.6g} s, not at the "
+                               f"{self.rate:g} Hz given; give the rate its times have")
         if dt.mean() > MAX_DT * (1 + 1e-9):  # a 50 Hz record's mean interval can round above 0.02 s
             raise FitError(f"step at {self.frequency} Hz is sampled at {1 / dt.mean():.3g} Hz: the fit takes one "
                            f"RK4 step per sample and needs at least {1 / MAX_DT:.0f} Hz; resample the trial")
 
     @property
     def dt(self) -> float:
-        """Sampling interval [s], rounded to 1e-12 s so that one compiled NLP serves equal rates."""
+        """Sampling interval [s]: ``1 / rate`` when the rate is given, else the mean interval
+        rounded to 1e-12 s, so that one compiled NLP serves equal rates."""
+        if self.rate is not None:
+            return 1.0 / float(self.rate)
         return round(float(np.mean(np.diff(self.time))), 12)
 
     @property
@@ -422,9 +435,13 @@ class Record:
             if a.start is None or b.start is None or b.start != a.start + a.n:
                 raise FitError(f"steps {a.frequency:g} and {b.frequency:g} Hz do not follow each other sample by "
                                "sample: a whole-trial fit needs a continuous record; fit them per step")
-        dts = {s.dt for s in steps}
-        if len(dts) > 1:
-            raise FitError(f"steps sampled at different rates {sorted(dts)} s cannot be fitted together; resample")
+        # One rate: intervals equal to 1e-9 (relative). A trial's steps share their rate exactly;
+        # steps built from times alone may differ in the last digits of their mean intervals.
+        dts = sorted({s.dt for s in steps})
+        if dts[-1] - dts[0] > 1e-9 * dts[0]:
+            raise FitError(f"steps sampled at different rates {dts} s cannot be fitted together; resample")
+        if len(dts) > 1:  # the record's interval is the first step's: give every step that one
+            steps = [replace(s, rate=1.0 / steps[0].dt) for s in steps]
         time = np.concatenate([s.time for s in steps])
         q = np.vstack([s.q for s in steps])
         sample_step = np.concatenate([np.full(s.n, k) for k, s in enumerate(steps)])

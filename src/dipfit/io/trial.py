@@ -227,7 +227,7 @@ class Trial:
             try:
                 out.append(Step(self.time[sel], self.data.target_m.to_numpy()[sel],
                                 self.data[["ankle_rad", "hip_rad"]].to_numpy()[sel], float(f),
-                                start=int(np.flatnonzero(sel)[0])))
+                                start=int(np.flatnonzero(sel)[0]), rate=self.sampling_rate))
             except ValueError as exc:
                 raise type(exc)(f"{self.path}: {exc}") from None
         return out
@@ -397,8 +397,13 @@ def read_trial(path: str | Path) -> Trial:
         row = int(np.flatnonzero(dt <= 0)[0]) + 3
         raise DataError(f"{path}: time_s does not increase at row {row} ({time[row - 3]} then {time[row - 2]} s); "
                         "sort the samples by time and remove duplicates")
-    if np.any(np.abs(dt - np.median(dt)) > 0.01 * np.median(dt)):
-        row = int(np.flatnonzero(np.abs(dt - np.median(dt)) > 0.01 * np.median(dt))[0]) + 3
+    rounding = _time_rounding(time)
+    # Each interval may be off by the rounding of its two ends (16 and 17 ms steps of a 60 Hz
+    # file printed in ms); a dropped frame or a clock that jitters is off by far more.
+    slack = rounding[1:] + rounding[:-1]
+    uneven = np.abs(dt - np.median(dt)) > 0.01 * np.median(dt) + slack
+    if np.any(uneven):
+        row = int(np.flatnonzero(uneven)[0]) + 3
         raise DataError(f"{path}: uneven sampling at row {row} (step {dt[row - 3]:.4g} s, typical "
                         f"{np.median(dt):.4g} s); resample to a constant rate")
     for column in ("ankle_rad", "hip_rad"):
@@ -407,9 +412,12 @@ def read_trial(path: str | Path) -> Trial:
             raise DataError(f"{path}: {column} has values up to {peak:.4g}: this looks like degrees; "
                             "convert with numpy.radians")
     body, rate, source = _sidecar(path)
-    if abs(1.0 / np.median(dt) - rate) > 0.01 * rate:
+    if abs(np.median(dt) - 1.0 / rate) > 0.01 / rate + 2 * float(np.median(rounding)):
         raise DataError(f"{path}: time_s is sampled at {1 / np.median(dt):.4g} Hz but the sidecar says "
                         f"sampling_rate_hz = {rate}; fix one of them")
+    time = _on_the_grid(path, time, rate, rounding)
+    data["time_s"] = time
+    dt = np.diff(time)
     if "frequency_hz" in data.columns:
         _check_labels(path, data)
     else:
@@ -426,6 +434,61 @@ def read_trial(path: str | Path) -> Trial:
     _check_standing(path, data, body, rate)
     _check_head_sign(path, data, body)
     return Trial(path, data, body, rate, source)
+
+
+#: Deviation from the sampling grid [in sampling intervals] allowed beyond the rounding of the
+#: printed times: what summing the intervals of a long trial in floating point accumulates
+#: (43,600 intervals of 10 ms: 1e-11 s), far below any clock's jitter.
+GRID_SLACK = 1e-6
+
+
+def _time_rounding(time: np.ndarray) -> np.ndarray:
+    """Half a unit of the last digit each time was printed with [s]: the file's precision.
+
+    The digits are inferred from the values (the fewest decimals that give each value back to
+    within two units in the last place, so that a parser's last bit does not count): with D the
+    most decimals of any value and S the most significant digits, a value is taken to have been
+    printed with min(D, S - 1 - its exponent) decimals. That is D for a file of fixed decimals
+    ("%.6f", a lab export) and S significant digits for one of significant digits ("%.9g",
+    dipfit's own files)."""
+    t = np.abs(np.asarray(time, float))
+    ulp = np.spacing(np.maximum(t, np.finfo(float).tiny))
+    decimals = np.full(t.shape, 17)
+    for d in range(17, -1, -1):  # the fewest decimals that give the value back
+        exact = np.abs(np.round(t, d) - t) <= 2 * ulp
+        decimals[exact] = d
+    nonzero = t > 0
+    exponent = np.floor(np.log10(np.where(nonzero, t, 1.0))).astype(int)
+    digits = np.where(nonzero, decimals + 1 + exponent, 1)
+    most_decimals, most_digits = int(decimals.max()), int(digits.max())
+    printed = np.minimum(most_decimals, np.where(nonzero, most_digits - 1 - exponent, most_decimals))
+    return 0.5 * 10.0 ** (-printed.astype(float))
+
+
+def _on_the_grid(path: Path, time: np.ndarray, rate: float, rounding: np.ndarray) -> np.ndarray:
+    """The times snapped to ``t0 + k / rate``: every step of the trial then has one interval.
+
+    ``t0`` is the first time; each time may be off its place on the grid by its own rounding and
+    that of the first (``_time_rounding``), plus ``GRID_SLACK`` of an interval. Times further off
+    (a dropped frame, jitter beyond the printed digits, a rate that is not the sidecar's) are
+    refused with the row and the fix."""
+    k = np.arange(time.size)
+    grid = time[0] + k / rate
+    off = time - grid
+    allowed = rounding + rounding[0] + GRID_SLACK / rate
+    bad = np.flatnonzero(np.abs(off) > allowed)
+    if bad.size == 0:
+        return grid
+    # A rate other than the sidecar's puts the times on a line of another slope.
+    slope, intercept = np.polyfit(k.astype(float), time, 1)
+    if np.all(np.abs(time - (intercept + slope * k)) <= 2 * allowed):
+        raise DataError(f"{path}: time_s is sampled at {1 / slope:.7g} Hz but the sidecar says "
+                        f"sampling_rate_hz = {rate:g}; fix one of them")
+    row = int(bad[0])
+    step = time[row] - time[row - 1] if row > 0 else time[1] - time[0]
+    raise DataError(f"{path}: uneven sampling at row {row + 2} (time_s {time[row]:.9g} s is {off[row] * 1e3:+.3g} ms "
+                    f"off the {rate:g} Hz grid, beyond the {allowed[row] * 1e3:.2g} ms its printed digits allow; step "
+                    f"{step:.6g} s, typical {1 / rate:.6g} s); resample to a constant rate")
 
 
 #: A number written with a decimal comma ("0,25", "-1,5e-3").
