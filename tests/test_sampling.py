@@ -57,6 +57,9 @@ def test_write_trial_reads_back_exactly(tmp_path, rate):
     trial = read_trial(write_trial(tmp_path / "t.csv", data, subject=SUBJECT, sampling_rate=rate, source="test"))
     assert np.array_equal(trial.time, np.arange(len(data)) / rate)
     Record.of_steps(trial.fit_steps())
+    # The file itself holds the times exactly, snapping or not.
+    written = pd.read_csv(tmp_path / "t.csv", float_precision="round_trip").time_s.to_numpy()
+    assert np.array_equal(written, data.time_s.to_numpy())
 
 
 def test_without_snapping_the_printed_steps_differ():

@@ -220,7 +220,7 @@ def test_write_trial_round_trips_and_a_failed_write_leaves_the_trial_there_as_it
     np.testing.assert_allclose(again.data.ankle_rad, data.ankle_rad, rtol=1e-8)
     before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
 
-    def interrupted(table, where):  # half a file, then Ctrl-C
+    def interrupted(table, where, **options):  # half a file, then Ctrl-C
         with open(where, "w") as handle:
             handle.write("time_s,target_m\n0.0,")
         raise KeyboardInterrupt

@@ -251,7 +251,7 @@ def load_gains(path: str | Path) -> Gains:
         raise DataError(f"{path}: {exc}") from None
 
 
-def write_table(table, path: str | Path) -> None:
+def write_table(table, path: str | Path, *, exact: tuple[str, ...] = ()) -> None:
     """Write a table as CSV: numbers with 9 significant digits, NaN as ``nan``, no index.
 
     The one CSV writer of dipfit's outputs. A table of numbers only is formatted as numpy.savetxt
@@ -267,12 +267,15 @@ def write_table(table, path: str | Path) -> None:
         the DataFrame of those columns would be.
     path : str or Path
         The file to write.
+    exact : tuple of str, optional
+        Columns written with every digit they need to read back exactly (Python's ``repr``),
+        such as a trial's ``time_s``.
     """
     if isinstance(table, Mapping):
         columns = {name: np.asarray(values) for name, values in table.items()}
         if all(column.dtype.kind in "iuf" for column in columns.values()):
             numbers = np.column_stack(list(columns.values())) if columns else np.empty((0, 0))
-            _write_numbers(numbers.astype(float, copy=False), list(columns), path)
+            _write_numbers(numbers.astype(float, copy=False), list(columns), path, exact)
             return
         import pandas as pd
 
@@ -280,8 +283,9 @@ def write_table(table, path: str | Path) -> None:
     from pandas.api.types import is_bool_dtype, is_numeric_dtype
 
     if all(is_numeric_dtype(dtype) and not is_bool_dtype(dtype) for dtype in table.dtypes):
-        _write_numbers(table.to_numpy(dtype=float), list(table.columns), path)
+        _write_numbers(table.to_numpy(dtype=float), list(table.columns), path, exact)
     else:
+        table = table.assign(**{c: table[c].map(lambda v: repr(float(v))) for c in exact if c in table.columns})
         table.to_csv(path, index=False, float_format="%.9g", na_rep="nan")
 
 
@@ -289,14 +293,15 @@ def write_table(table, path: str | Path) -> None:
 _BLOCK_ROWS = 256
 
 
-def _write_numbers(numbers: np.ndarray, names: list, path: str | Path) -> None:
-    """A 2-D float array as CSV under the header ``names``, each number as ``%.9g``.
+def _write_numbers(numbers: np.ndarray, names: list, path: str | Path, exact: tuple[str, ...] = ()) -> None:
+    """A 2-D float array as CSV under the header ``names``, each number as ``%.9g`` (the
+    columns named in ``exact`` as ``%r``, every digit that reads back exactly).
 
     The text is numpy.savetxt's, byte for byte, in half its time: savetxt applies one ``%`` per
     row (43,600 for a trajectory), this one per block of ``_BLOCK_ROWS`` rows.
     """
     rows, width = numbers.shape
-    line = ",".join(["%.9g"] * width) + "\n"
+    line = ",".join("%r" if name in exact else "%.9g" for name in names) + "\n"
     flat = numbers.ravel().tolist()
     header = ",".join(map(str, names))
     parts = [header + "\n"] if header else []  # savetxt leaves out an empty header

@@ -752,7 +752,8 @@ def write_trial(path: str | Path, data: pd.DataFrame, *, subject: dict, sampling
                 body: Body | None = None) -> Path:
     """Write a trial CSV and its JSON sidecar (contracts "Trial files").
 
-    Only the trial columns of ``data`` are written, in the contracts' order; the data are not
+    Only the trial columns of ``data`` are written, in the contracts' order, numbers with 9
+    significant digits and ``time_s`` with every digit it needs to read back exactly; the data are not
     checked (read the trial back with [`read_trial`][dipfit.io.trial.read_trial] for that).
     Both files are written under temporary names and renamed into place: a failed or
     interrupted write leaves an existing trial at ``path`` as it was.
@@ -791,7 +792,7 @@ def write_trial(path: str | Path, data: pd.DataFrame, *, subject: dict, sampling
     staged_csv = path.with_name(f".{path.name}.{tag}.tmp")
     staged_json = path.with_name(f".{path.with_suffix('.json').name}.{tag}.tmp")
     try:
-        write_table(data[columns], staged_csv)
+        write_table(data[columns], staged_csv, exact=("time_s",))  # times that read back exactly
         staged_json.write_text(json.dumps(meta, indent=2) + "\n")
         os.replace(staged_json, path.with_suffix(".json"))
         os.replace(staged_csv, path)
