@@ -512,6 +512,10 @@ def test_dipfit_errors_derive_from_the_builtins_they_resemble():
 
     for name in errors.__all__:
         cls = getattr(errors, name)
+        if issubclass(cls, Warning):  # what dipfit accepts but doubts: one base, a UserWarning
+            assert issubclass(cls, errors.DipfitWarning) and issubclass(cls, UserWarning)
+            assert not issubclass(cls, errors.DipfitError)
+            continue
         assert issubclass(cls, errors.DipfitError)
         assert cls is errors.DipfitError or issubclass(cls, ValueError | RuntimeError | OSError | TypeError)
 

@@ -58,7 +58,9 @@ def test_write_trial_reads_back_exactly(tmp_path, rate):
     assert np.array_equal(trial.time, np.arange(len(data)) / rate)
     Record.of_steps(trial.fit_steps())
     # The file itself holds the times exactly, snapping or not.
-    written = pd.read_csv(tmp_path / "t.csv", float_precision="round_trip").time_s.to_numpy()
+    lines = (tmp_path / "t.csv").read_text().splitlines()
+    assert lines[0].startswith("time_s,")
+    written = np.array([float(line.split(",")[0]) for line in lines[1:]])  # Python's exact parser
     assert np.array_equal(written, data.time_s.to_numpy())
 
 

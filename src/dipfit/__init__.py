@@ -39,6 +39,7 @@ _NAMES = {
     "read_trial": "dipfit.io", "write_trial": "dipfit.io", "Trial": "dipfit.io",
     "read_c3d": "dipfit.io.c3d",
     "DipfitError": "dipfit.errors", "BodyError": "dipfit.errors", "DataError": "dipfit.errors",
+    "DipfitWarning": "dipfit.errors", "DataWarning": "dipfit.errors",
     "UsageError": "dipfit.errors", "FitError": "dipfit.errors", "ControllerError": "dipfit.errors",
     "datasets": "dipfit.datasets",
 }

@@ -17,12 +17,13 @@ import argparse
 import errno
 import signal
 import sys
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
 from dipfit._names import BOS_NAMES, GAIN_NAMES, PASSIVE, PASSIVE_MODELS, STRATEGY_NAMES, STUDY_NAMES
 from dipfit.anthropometrics import PAPER_SUBJECT, Body
-from dipfit.errors import CommandError, DipfitError
+from dipfit.errors import CommandError, DipfitError, DipfitWarning
 
 #: What each command is known to write into --out before it runs (checked before the run starts,
 #: so that a user's file of that name refuses the run at once; the full list is checked at the end).
@@ -34,6 +35,13 @@ PRODUCES = {
     "cohort": ("cohort_gains.csv", "cohort_summary.csv", "cohort.png"),
     "demo": ("analysis/steps.csv", "analysis/summary.json", "fit/gains.csv", "stepped/trajectory.csv"),
 }
+
+
+#: --help of --trust-posture (analyze, fit).
+TRUST_POSTURE_HELP = ("read angles that look like degrees (a posture or a head motion no one standing makes, "
+                      "mended by numpy.radians) or a head_m of reversed sign with a warning instead of refusing "
+                      "the trial: for angles you know are right (docs/failures.md). Malformed files are "
+                      "refused either way")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -224,7 +232,7 @@ def _fit_command(args: argparse.Namespace) -> int:
     from dipfit.io import output_folder, read_trial
     from dipfit.jobs import run_fit
 
-    trial = read_trial(args.trial)
+    trial = read_trial(args.trial, checks="warn" if args.trust_posture else "strict")
     with output_folder(args.out, inputs=_trial_inputs(args.trial), produces=PRODUCES["fit"]) as staging:
         from dipfit.fitting import FitOptions
 
@@ -247,7 +255,7 @@ def _analyze_command(args: argparse.Namespace) -> int:
     from dipfit.io import output_folder, read_trial
     from dipfit.jobs import run_analyze
 
-    trial = read_trial(args.trial)
+    trial = read_trial(args.trial, checks="warn" if args.trust_posture else "strict")
     with output_folder(args.out, inputs=_trial_inputs(args.trial), produces=PRODUCES["analyze"]) as staging:
         summary = run_analyze(trial, staging)
     transition = summary["transition_frequency_hz"]
@@ -415,7 +423,7 @@ def build_parser() -> argparse.ArgumentParser:
         "fit", help="fit the gains per frequency step to a trial (multiple shooting, Ipopt)",
         description="Fit kp, kd, stiffness and damping (ankle and hip) per frequency step to a trial's "
                     "joint angles (paper eq. 4); write gains.csv, correlations.csv and figures into --out.")
-    fit.add_argument("trial", metavar="TRIAL.csv", help="trial CSV with its JSON sidecar (contracts)")
+    fit.add_argument("trial", metavar="TRIAL.csv", help="trial CSV with its JSON sidecar (docs/data.md)")
     fit.add_argument("--no-saturation", action="store_true", help="fit the loop without the ankle saturation")
     fit.add_argument("--steps", type=_frequencies, metavar="F1,F2,...", help="fit only these steps [Hz]")
     fit.add_argument("--mode", choices=["auto", "whole-trial", "per-step"], default="auto",
@@ -432,6 +440,7 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--passive", choices=list(PASSIVE_MODELS), default="linear",
                      help="passive joints fitted: the paper's spring-damper (linear, default), riener-edrich or "
                           "cubic (their passive parameters shared by all steps; docs/fit.md)")
+    fit.add_argument("--trust-posture", action="store_true", help=TRUST_POSTURE_HELP)
     fit.add_argument("--out", required=True, metavar="DIR", help="output folder")
     fit.set_defaults(run=_fit_command)
 
@@ -440,7 +449,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Per-step relative phase, peak-to-peak joint amplitudes, joint torques by inverse "
                     "dynamics of the subject's body and the CoP they imply; steps.csv, torques.csv, "
                     "summary.json and the Fig. 2 analogue into --out.")
-    analyze.add_argument("trial", metavar="TRIAL.csv", help="trial CSV with its JSON sidecar (contracts)")
+    analyze.add_argument("trial", metavar="TRIAL.csv", help="trial CSV with its JSON sidecar (docs/data.md)")
+    analyze.add_argument("--trust-posture", action="store_true", help=TRUST_POSTURE_HELP)
     analyze.add_argument("--out", required=True, metavar="DIR", help="output folder")
     analyze.set_defaults(run=_analyze_command)
 
@@ -603,7 +613,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         previous = signal.signal(signal.SIGTERM, _raise_terminated)
     try:
         try:
-            return args.run(args)
+            with warnings.catch_warnings():
+                shown = warnings.showwarning
+
+                def one_line_warning(message, category, filename, lineno, file=None, line=None):
+                    if issubclass(category, DipfitWarning):  # one line, as the errors
+                        print(f"{name}: warning: {_one_line(message)}", file=sys.stderr)
+                    else:
+                        shown(message, category, filename, lineno, file, line)
+
+                warnings.showwarning = one_line_warning
+                return args.run(args)
         except Exception:
             if _terminated:  # the signal's exception, replaced on its way out (an interrupted import)
                 raise Terminated from None

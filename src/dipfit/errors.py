@@ -15,7 +15,9 @@ __all__ = [
     "CommandError",
     "ControllerError",
     "DataError",
+    "DataWarning",
     "DipfitError",
+    "DipfitWarning",
     "FitError",
     "OutputError",
     "ProtocolError",
@@ -67,3 +69,14 @@ class SchedulerError(DipfitError, ConnectionError):
 class UsageError(DipfitError, TypeError):
     """A dipfit function given the wrong kind of object (a Body where a ClosedLoop is due, ...);
     the message names what was given and how to make what is due."""
+
+
+class DipfitWarning(UserWarning):
+    """Base of every warning dipfit issues: something it accepted but doubts. The command line
+    prints each as one line on stderr, ``dipfit COMMAND: warning: ...``."""
+
+
+class DataWarning(DipfitWarning):
+    """Data that were read but that a check doubts without proving wrong (angles that are not
+    standing sway of the subject, ...); the message names the file, what was seen and what to
+    check. Also kept in ``Trial.notes``."""

@@ -10,6 +10,7 @@ import json
 import os
 import re
 import uuid
+import warnings
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -18,7 +19,7 @@ import pandas as pd
 
 from dipfit._files import decode_text, did_you_mean, read_bytes
 from dipfit.anthropometrics import Body
-from dipfit.errors import DataError
+from dipfit.errors import DataError, DataWarning, UsageError
 from dipfit.io.files import SIDECAR_KEYS, read_json, subject_from, write_table
 
 __all__ = ["Trial", "detect_steps", "read_trial", "target_frequency", "write_trial"]
@@ -57,6 +58,11 @@ HEAD_RANGE = 2.0
 HEAD_SLACK_M = 0.05
 #: Share of the samples allowed beyond these limits (a glitch, a filter edge): 1 %.
 POSTURE_OUTLIERS = 0.01
+#: What ``read_trial(checks=...)`` does with angles that conclusively look like degrees (or a
+#: head_m whose sign is reversed against them): "strict" refuses them, "warn" reads them with a
+#: ``DataWarning`` (data the user knows are right). Either way, doubts that prove nothing are
+#: warnings and malformed files are refused.
+CHECKS = ("strict", "warn")
 #: Low-pass cutoff [Hz] of the angles before they are differentiated for the implied CoP, as in
 #: ``dipfit.analysis.DERIVATIVE_CUTOFF_HZ`` (four times the paper's highest target frequency).
 POSTURE_CUTOFF_HZ = 2.5
@@ -71,6 +77,9 @@ class Trial:
     body: Body
     sampling_rate: float
     source: str
+    #: What reading the trial noted (one line each, also issued as a ``DataWarning``): checks
+    #: of the angles that doubt them without proving them wrong, steps found from the target.
+    notes: tuple[str, ...] = ()
 
     @property
     def time(self) -> np.ndarray:
@@ -317,8 +326,8 @@ def _check_metres(path: Path, data: pd.DataFrame, body: Body) -> None:
                             f"than {what}{unit}: give positions in metres from the ankle, and check that sample")
 
 
-def read_trial(path: str | Path) -> Trial:
-    """Read and validate a trial (CSV + JSON sidecar, contracts "Trial files").
+def read_trial(path: str | Path, *, checks: str = "strict") -> Trial:
+    """Read and validate a trial (a CSV and its JSON sidecar, docs/data.md).
 
     Every problem raises [`DataError`][dipfit.errors.DataError] naming the file, the column or
     row, the value and the fix:
@@ -326,31 +335,48 @@ def read_trial(path: str | Path) -> Trial:
     - the file: only a regular file is read (a FIFO, a device or a folder would block or make
       no sense); the separator (comma, semicolon, tab) and a decimal comma are detected;
       a UTF BOM is accepted; a column given twice is refused by name;
-    - the samples: numbers only, finite, time increasing and evenly sampled, at the sidecar's rate;
+    - the samples: numbers only, finite, time increasing and evenly sampled at the sidecar's
+      rate: each time within the rounding of its printed digits of ``t0 + k / rate`` (16 and
+      17 ms steps of a 60 Hz file printed in ms are even), then set to exactly that, so that
+      every step shares one sampling interval;
     - the steps: labels positive, one run of samples each, and each agreeing with the frequency
-      the target itself has in that step (``LABEL_TOLERANCE``);
-    - the angles: moving, and standing sway in radians of this subject: the centre of mass and
-      the centre of pressure they imply stay near the feet (``POSTURE_MARGIN``); otherwise the
-      message names the column, its peak and the likely fix (degrees: numpy.radians).
+      the target itself has in that step (``LABEL_TOLERANCE``); a ``frequency_hz`` that changes
+      at almost every sample (a chirp's) is replaced by steps found from the target;
+    - the angles: within a full turn (beyond 2 pi rad they are degrees), moving, and standing
+      sway in radians of this subject, judged step by step: an angle under 69 deg, the centre
+      of mass and the centre of pressure they imply near the feet (``POSTURE_MARGIN``), the
+      head moving about as much as the target. When reading a column in degrees mends a
+      posture no one holds, the trial is refused naming the column and numpy.radians as the
+      fix; a doubt that proves nothing (a centre of pressure beyond the feet, which a model
+      without the saturation produces) is a warning.
 
     Parameters
     ----------
     path : str or Path
         The trial CSV; its sidecar is the ``.json`` file of the same stem beside it.
+    checks : {"strict", "warn"}, default "strict"
+        "warn" reads angles that look like degrees (and a ``head_m`` whose sign is reversed
+        against them) with a warning instead of refusing them: for data known to be right.
+        Malformed files are refused either way.
 
     Returns
     -------
     Trial
         The samples in SI units, ``frequency_hz`` filled in by [`detect_steps`][dipfit.io.trial.detect_steps]
-        when the CSV has no such column; the body from the sidecar, its sampling rate [Hz]
-        and source.
+        when the CSV has no such column; the body from the sidecar, its sampling rate [Hz],
+        source and ``notes``: the doubts of the checks, each also issued as a
+        [`DataWarning`][dipfit.errors.DataWarning].
 
     Raises
     ------
     DataError
         For any of the problems above, in the CSV or in its sidecar.
+    UsageError
+        If ``checks`` is neither "strict" nor "warn".
     """
     path = Path(path)
+    if checks not in CHECKS:
+        raise UsageError(f"read_trial: checks={checks!r}; give one of {', '.join(map(repr, CHECKS))}")
     try:
         path.stat()
     except FileNotFoundError:
@@ -408,9 +434,9 @@ def read_trial(path: str | Path) -> Trial:
                         f"{np.median(dt):.4g} s); resample to a constant rate")
     for column in ("ankle_rad", "hip_rad"):
         peak = float(np.max(np.abs(data[column])))
-        if peak > DEGREES_SUSPECT:
-            raise DataError(f"{path}: {column} has values up to {peak:.4g}: this looks like degrees; "
-                            "convert with numpy.radians")
+        if peak > 2 * np.pi:  # beyond a full turn: no angle in radians, whatever the posture
+            raise DataError(f"{path}: {column} has values up to {peak:.4g}, beyond a full turn (2 pi rad): this is "
+                            "degrees; convert with numpy.radians")
     body, rate, source = _sidecar(path)
     if abs(np.median(dt) - 1.0 / rate) > 0.01 / rate + 2 * float(np.median(rounding)):
         raise DataError(f"{path}: time_s is sampled at {1 / np.median(dt):.4g} Hz but the sidecar says "
@@ -418,6 +444,11 @@ def read_trial(path: str | Path) -> Trial:
     time = _on_the_grid(path, time, rate, rounding)
     data["time_s"] = time
     dt = np.diff(time)
+    notes: list[str] = []
+    if "frequency_hz" in data.columns and _is_chirp(data.frequency_hz.to_numpy()):
+        notes.append(f"{path}: frequency_hz changes at almost every sample (a chirp's frequency, as dipfit simulate "
+                     "writes it): the steps were found from target_m")
+        data = data.drop(columns="frequency_hz")
     if "frequency_hz" in data.columns:
         _check_labels(path, data)
     else:
@@ -431,9 +462,18 @@ def read_trial(path: str | Path) -> Trial:
                         f"step ({fastest:g} Hz); a trial needs at least two periods of the target")
     _check_metres(path, data, body)
     _check_moving(path, data)
-    _check_standing(path, data, body, rate)
-    _check_head_sign(path, data, body)
-    return Trial(path, data, body, rate, source)
+    notes += _check_standing(path, data, body, rate, checks)
+    notes += _check_head_sign(path, data, body, checks)
+    for note in notes:
+        warnings.warn(note, DataWarning, stacklevel=2)
+    return Trial(path, data, body, rate, source, tuple(notes))
+
+
+def _is_chirp(labels: np.ndarray) -> bool:
+    """A frequency_hz that changes at more than half of the samples: a chirp's instantaneous
+    frequency, not step labels (a step holds its label for two periods at least)."""
+    finite = labels[np.isfinite(labels)]
+    return finite.size > 10 and np.count_nonzero(np.diff(finite)) > finite.size / 2
 
 
 #: Deviation from the sampling grid [in sampling intervals] allowed beyond the rounding of the
@@ -653,20 +693,26 @@ def _check_moving(path: Path, data: pd.DataFrame) -> None:
                                 "undefined; check the column or leave the step out")
 
 
-def _excursion(body: Body, q: np.ndarray, rate: float, target: np.ndarray | None = None) -> tuple[float, str]:
-    """How far the angles ``q`` (N, 2) [rad] are from standing sway of ``body``: the first of
+def _excursions(body: Body, q: np.ndarray, rate: float, target: np.ndarray | None = None,
+                labels: np.ndarray | None = None) -> list[tuple[str, float, str]]:
+    """Every way the angles ``q`` (N, 2) [rad] are not standing sway of ``body``, as (what, metres
+    beyond the limit, what was seen in words):
 
-    - the centre of mass of the swaying segments beyond the base of support widened by
-      ``POSTURE_MARGIN`` (a posture no one holds standing),
-    - the centre of pressure their motion implies (inverse dynamics of the low-passed angles, as
-      ``dipfit.analysis.analyze``) beyond it (a motion the feet cannot produce),
-    - the head moving more than ``HEAD_RANGE`` times the ``target`` plus ``HEAD_SLACK_M``,
+    - "angle": an angle beyond ``DEGREES_SUSPECT`` (69 deg; no one stands so),
+    - "centre of mass": the centre of mass of the swaying segments beyond the base of support
+      widened by ``POSTURE_MARGIN`` (a posture no one holds standing),
+    - "centre of pressure": the centre of pressure their motion implies (inverse dynamics of
+      the low-passed angles, as ``dipfit.analysis.analyze``) beyond it (a motion the feet of a
+      person cannot produce; a model without the saturation produces it),
+    - "head": the head moving more than ``HEAD_RANGE`` times the ``target`` plus ``HEAD_SLACK_M``,
 
-    each ignoring ``POSTURE_OUTLIERS`` of the samples. Returns (metres beyond the limit, what was
-    seen, in words); (0, "") when all hold."""
+    each ignoring ``POSTURE_OUTLIERS`` of the samples of each step (``labels``, the step of each
+    sample; the whole trial is one step without them): a step is judged on its own samples,
+    whatever the other steps of the file. Empty when all hold."""
     from dipfit.metrics import butterworth
     from dipfit.model import DIP
 
+    raw = q
     dt = 1.0 / rate
     if len(q) > 30:
         q = butterworth(q, min(POSTURE_CUTOFF_HZ, 0.4 * rate), rate)
@@ -678,74 +724,125 @@ def _excursion(body: Body, q: np.ndarray, rate: float, target: np.ndarray | None
     ddq = np.gradient(dq, dt, axis=0)
     dip = DIP(body)
     cop = np.asarray(dip.center_of_pressure(q, dq, dip.inverse_dynamics(q, dq, ddq)), float).ravel()
+    head = legs.length * np.sin(ankle) + hat.length * np.sin(trunk)
     share = [100 * POSTURE_OUTLIERS, 100 * (1 - POSTURE_OUTLIERS)]
-    for name, x in (("centre of mass", com), ("centre of pressure", cop)):
-        margin = POSTURE_MARGIN[name] * foot.length
-        low, high = np.percentile(x, share)
-        for beyond, position, edge in ((high - foot.toe - margin, high, "toe"),
-                                       (foot.heel - margin - low, low, "heel")):
-            if beyond > 0:
+    if labels is None or not np.isfinite(labels).any():
+        groups = [(None, np.ones(len(q), bool))]
+    else:
+        groups = [(float(f), labels == f) for f in pd.unique(labels[np.isfinite(labels)])]
+    found: dict[str, tuple[float, str, list]] = {}
+
+    def add(what, beyond, seen, step):
+        if beyond <= 0:
+            return
+        worst, text, steps = found.get(what, (0.0, "", []))
+        if beyond > worst:
+            worst, text = beyond, seen
+        found[what] = (worst, text, steps if step in steps else [*steps, step])
+
+    names = ("ankle_rad", "hip_rad")
+    for step, sel in groups:
+        for c, name in enumerate(names):
+            peak = float(np.max(np.abs(raw[sel, c])))
+            add("angle", peak - DEGREES_SUSPECT, f"{name} reaches {peak:.3g} rad ({np.degrees(peak):.0f} deg), "
+                f"beyond the {np.degrees(DEGREES_SUSPECT):.0f} deg of any standing posture", step)
+        for name, x in (("centre of mass", com[sel]), ("centre of pressure", cop[sel])):
+            margin = POSTURE_MARGIN[name] * foot.length
+            low, high = np.percentile(x, share)
+            for beyond, position, edge in ((high - foot.toe - margin, high, "toe"),
+                                           (foot.heel - margin - low, low, "heel")):
                 where = f"{abs(position):.2f} m {'in front of' if position > 0 else 'behind'} the ankle"
-                return beyond, (f"the angles put the {name} {where}, {abs(position - getattr(foot, edge)):.2f} m "
-                                f"beyond the {edge} ({getattr(foot, edge):+.3f} m)")
-    if target is not None and len(target) == len(q):
-        head = legs.length * np.sin(ankle) + hat.length * np.sin(trunk)
-        moved = np.subtract(*np.percentile(head, share[::-1]))
-        tracked = np.subtract(*np.percentile(target, share[::-1]))
-        beyond = moved - (HEAD_RANGE * tracked + HEAD_SLACK_M)
-        if beyond > 0:
-            return beyond, (f"the angles move the head {moved:.2f} m peak to peak while the target moves "
-                            f"{tracked:.2f} m (a trunk swinging {np.degrees(np.ptp(q[:, 1])):.0f} deg at the hip)")
-    return 0.0, ""
+                add(name, beyond, f"the angles put the {name} {where}, {abs(position - getattr(foot, edge)):.2f} m "
+                    f"beyond the {edge} ({getattr(foot, edge):+.3f} m)", step)
+        if target is not None and len(target) == len(q):
+            moved = np.subtract(*np.percentile(head[sel], share[::-1]))
+            tracked = np.subtract(*np.percentile(target[sel], share[::-1]))
+            add("head", moved - (HEAD_RANGE * tracked + HEAD_SLACK_M),
+                f"the angles move the head {moved:.2f} m peak to peak while the target moves {tracked:.2f} m "
+                f"(a trunk swinging {np.degrees(np.ptp(q[sel, 1])):.0f} deg at the hip)", step)
+    out = []
+    for what, (worst, text, steps) in found.items():
+        if steps and steps[0] is not None:
+            shown = ", ".join(f"{f:g}" for f in steps[:6]) + (", ..." if len(steps) > 6 else "")
+            text = f"{text} (in {'the step' if len(steps) == 1 else f'{len(steps)} steps:'} {shown} Hz)"
+        out.append((what, worst, text))
+    return out
 
 
-def _check_head_sign(path: Path, data: pd.DataFrame, body: Body) -> None:
+def _excursion(body: Body, q: np.ndarray, rate: float, target: np.ndarray | None = None) -> tuple[float, str]:
+    """The first of ``_excursions`` over the whole trial as (metres beyond, in words); (0, "") when all hold."""
+    found = _excursions(body, q, rate, target)
+    return (found[0][1], found[0][2]) if found else (0.0, "")
+
+
+def _check_head_sign(path: Path, data: pd.DataFrame, body: Body, checks: str = "strict") -> list[str]:
     """Refuse a head_m that sways against the head position its own angles give (correlation
     below -0.5 about their means): one of the two has its sign reversed. Before, a trial whose
     angles were negated was analysed as it was, a CoP misfit of 0.12 m its only trace. A head
     marker off the model's head moves with it (a positive correlation, whatever its offset), so
-    only a reversal is refused."""
+    only a reversal is refused (a warning, returned, with ``checks="warn"``)."""
     if "head_m" not in data.columns:
-        return
+        return []
     from dipfit.model import DIP
 
     model = DIP(body).head_position(data[["ankle_rad", "hip_rad"]].to_numpy())
     measured = data.head_m.to_numpy()
     a, b = model - model.mean(), measured - measured.mean()
     if not (np.std(a) > 0 and np.std(b) > 0):
-        return
+        return []
     correlation = float(np.mean(a * b) / (np.std(a) * np.std(b)))
     if correlation < -0.5:
-        raise DataError(f"{path}: head_m sways against the head position its angles give (correlation "
-                        f"{correlation:.2f}): the sign of the angles (or of head_m) is reversed; dipfit's angles "
-                        "and positions are positive forward (contracts: sign conventions)")
+        message = (f"{path}: head_m sways against the head position its angles give (correlation "
+                   f"{correlation:.2f}): the sign of the angles (or of head_m) is reversed; dipfit's angles "
+                   "and positions are positive forward")
+        if checks != "warn":
+            raise DataError(message)
+        return [message]
+    return []
 
 
-def _check_standing(path: Path, data: pd.DataFrame, body: Body, rate: float) -> None:
-    """Refuse angles that cannot be standing sway in radians of this subject: the degrees hint.
+def _check_standing(path: Path, data: pd.DataFrame, body: Body, rate: float, checks: str = "strict") -> list[str]:
+    """Angles that are not standing sway in radians of this subject: refused when the evidence
+    is conclusive, the doubts returned as warnings otherwise.
 
-    Degrees small enough to pass the 1.2 rad check (a 1.1 deg sway written in degrees reads
-    as 63 deg) put the centre of mass or the implied centre of pressure far beyond the feet, or
-    move the head far more than the target it tracks (``_excursion``). The column to blame is
-    the one whose conversion from degrees brings them back.
+    Conclusive: the angles hold a posture or move the head as no one standing does (an angle
+    beyond 69 deg, the centre of mass beyond the feet, the head far beyond the target,
+    ``_excursions``) and reading a column in degrees makes every check pass: that column is
+    named with numpy.radians as the fix (refused; a warning with ``checks="warn"``). Degrees
+    small enough to pass the 1.2 rad check (a 1.1 deg sway written in degrees reads as 63 deg)
+    are caught so. A centre of pressure beyond the feet alone proves nothing about units (a model
+    without the saturation puts it there at high frequencies, noise differentiated twice
+    spreads it), nor does a failure no conversion mends: those are warnings.
     """
     q = data[["ankle_rad", "hip_rad"]].to_numpy()
     target = data.target_m.to_numpy() if "target_m" in data.columns else None
-    beyond, seen = _excursion(body, q, rate, target)
-    if beyond <= 0:
-        return
+    labels = data.frequency_hz.to_numpy() if "frequency_hz" in data.columns else None
+    found = _excursions(body, q, rate, target, labels)
+    if not found:
+        return []
+    telling = [text for what, _, text in found if what != "centre of pressure"]
+    seen = (telling or [found[0][2]])[0]  # the first that tells the most
     problem = f"{path}: {seen}: not standing sway in radians of this subject"
     names = ("ankle_rad", "hip_rad")
-    for columns in ([0], [1], [0, 1]):
-        converted = q.copy()
-        converted[:, columns] = np.radians(converted[:, columns])
-        if _excursion(body, converted, rate, target)[0] <= 0:
-            peaks = ", ".join(f"{names[c]} peaks at {np.max(np.abs(q[:, c])):.3g}" for c in columns)
-            raise DataError(f"{problem}; {peaks}: if {'it is' if len(columns) == 1 else 'they are'} in degrees, "
-                            "convert with numpy.radians")
-    raise DataError(f"{problem}; check that ankle_rad and hip_rad are in radians (numpy.radians), the ankle "
-                    "the legs' angle from the vertical and the hip the trunk's relative to the legs, forward "
-                    "positive, and that the sidecar describes this subject")
+    if any(what != "centre of pressure" for what, _, _ in found):
+        for columns in ([0], [1], [0, 1]):
+            converted = q.copy()
+            converted[:, columns] = np.radians(converted[:, columns])
+            if not _excursions(body, converted, rate, target, labels):
+                peaks = ", ".join(f"{names[c]} peaks at {np.max(np.abs(q[:, c])):.3g}" for c in columns)
+                which = "it is" if len(columns) == 1 else "they are"
+                message = f"{problem}; {peaks}: if {which} in degrees, convert with numpy.radians"
+                if checks != "warn":
+                    raise DataError(f"{message} (if the angles are right: --trust-posture, or "
+                                    "read_trial(..., checks='warn'))")
+                return [message]
+    if not telling:
+        return [f"{path}: {seen}, a motion the feet of a person cannot produce (a model without the saturation can); "
+                "if these are a person's angles, check that they are in radians, forward positive, and that the "
+                "sidecar describes this subject"]
+    return [f"{path}: {seen}: this may not be standing sway in radians of this subject; check that ankle_rad and "
+            "hip_rad are in radians, the ankle the legs' angle from the vertical and the hip the trunk's relative "
+            "to the legs, forward positive, and that the sidecar describes this subject"]
 
 
 def write_trial(path: str | Path, data: pd.DataFrame, *, subject: dict, sampling_rate: float, source: str,
