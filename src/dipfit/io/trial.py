@@ -838,8 +838,8 @@ def _check_standing(path: Path, data: pd.DataFrame, body: Body, rate: float, che
                 return [message]
     if not telling:
         return [f"{path}: {seen}, a motion the feet of a person cannot produce (a model without the saturation can); "
-                "if these are a person's angles, check that they are in radians, forward positive, and that the "
-                "sidecar describes this subject"]
+                "if these are a person's angles, check that they are forward positive and that the sidecar "
+                "describes this subject"]
     return [f"{path}: {seen}: this may not be standing sway in radians of this subject; check that ankle_rad and "
             "hip_rad are in radians, the ankle the legs' angle from the vertical and the hip the trunk's relative "
             "to the legs, forward positive, and that the sidecar describes this subject"]
