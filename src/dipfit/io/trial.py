@@ -29,7 +29,7 @@ REQUIRED_COLUMNS = ("time_s", "target_m", "ankle_rad", "hip_rad")
 OPTIONAL_COLUMNS = ("frequency_hz", "head_m", "cop_m", "ankle_torque_nm", "hip_torque_nm")
 #: Default low-pass cutoff of Trial.filtered [Hz] (Winter 2009, ch. 3: marker data).
 FILTER_CUTOFF_HZ = 6.0
-#: Joint angles beyond this [rad] (69 deg) are not standing sway: the column is in degrees.
+#: Joint angles beyond this [rad] (69 deg) are not standing sway (degrees, if reading them so mends the trial).
 DEGREES_SUSPECT = 1.2
 #: A step label may differ from the frequency the target itself has in that step by this much
 #: (relative) or ``LABEL_TOLERANCE_HZ``, whichever is larger. detect_steps rounds to 0.01 Hz
