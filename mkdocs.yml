@@ -12,6 +12,7 @@ nav:
   - Your own data: data.md
   - When things go wrong: failures.md
   - Studies: studies.md
+  - Performance: performance.md
   - API reference: api.md
 plugins:
   - search
