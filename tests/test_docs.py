@@ -298,3 +298,20 @@ def test_the_files_the_fit_page_names_are_the_fit_s():
 def test_the_readme_cites_the_version_of_the_package():
     version = re.search(r'^version = "([^"]+)"', (ROOT / "pyproject.toml").read_text(), re.M).group(1)
     assert f"dipfit {version}" in (ROOT / "README.md").read_text()
+
+
+def test_every_docstring_speaks_to_users():
+    # The API reference prints the docstrings and the ``#:`` attribute comments of src/dipfit.
+    import ast
+
+    hits = []
+    for path in sorted(SRC.rglob("*.py")):
+        source = path.read_text()
+        texts = [(n, line) for n, line in enumerate(source.splitlines(), 1) if line.lstrip().startswith("#:")]
+        for node in ast.walk(ast.parse(source)):
+            if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)):
+                doc = ast.get_docstring(node, clean=False)
+                if doc:
+                    texts.append((getattr(node, "lineno", 1), doc))
+        hits += [f"{path.relative_to(SRC)}:{n}: {word}" for n, text in texts for _, word in housekeeping_words(text)]
+    assert not hits, "\n".join(hits)

@@ -8,7 +8,7 @@ GAIN_NAMES = (
 )
 #: The passive parameters, the usual choice of ``shared`` in a whole-trial fit.
 PASSIVE = ("stiffness_ankle", "stiffness_hip", "damping_ankle", "damping_hip")
-#: The contracted strategy names (dipfit.controller.STRATEGIES).
+#: The strategy names (dipfit.controller.STRATEGIES).
 STRATEGY_NAMES = ("takeover", "paper-clamp", "paper-hip")
 #: The passive joint models ClosedLoop(passive=...) knows by name (dipfit.controller.passive).
 PASSIVE_MODELS = ("linear", "riener-edrich", "cubic")

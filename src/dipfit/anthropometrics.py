@@ -1,6 +1,6 @@
 """Body-segment parameters of the sagittal double inverted pendulum.
 
-The model has two moving segments and a static foot (contracts, "Body parameters"):
+The model has two moving segments and a static foot:
 
 - ``legs``: both thighs and shanks together, from the ankle (lateral malleolus) to the hip
   (greater trochanter). The feet are not part of it.

@@ -72,7 +72,7 @@ class UsageError(DipfitError, TypeError):
 
 
 class DipfitWarning(UserWarning):
-    """Base of every warning dipfit issues: something it accepted but doubts. The command line
+    """Base of every warning dipfit gives: something it accepted but doubts. The command line
     prints each as one line on stderr, ``dipfit COMMAND: warning: ...``."""
 
 

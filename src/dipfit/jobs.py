@@ -56,7 +56,7 @@ def run_simulation(
     out : str or Path
         An existing folder to write into.
     protocol : {"stepped", "chirp-up", "chirp-down"}
-        The target protocol (contracts, "Protocols").
+        The target protocol.
     gains : Gains, optional
         Controller gains, SI units; default ``Gains.default_for(body)`` (the loop's default).
     saturation : bool, default True

@@ -1,4 +1,4 @@
-"""Coordination metrics, plain NumPy/SciPy (contracts, "Metrics").
+"""Coordination metrics, plain NumPy/SciPy.
 
 - [`relative_phase`][dipfit.metrics.relative_phase]: Hilbert relative phase between ankle and
   hip, degrees in [-180, 180].
@@ -39,7 +39,7 @@ __all__ = [
     "whole_periods",
 ]
 
-#: Columns of ``steps.csv`` (contracts, "Command line").
+#: Columns of ``steps.csv``.
 STEP_COLUMNS = (
     "frequency_hz",
     "relative_phase_deg",

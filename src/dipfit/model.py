@@ -1,6 +1,6 @@
 """The sagittal double inverted pendulum, built symbolically with CasADi.
 
-Conventions (contracts, "Units and frames"): x forward, y up, origin at the ankle; the ground at
+Conventions (docs/model.md, "Frames and signs"): x forward, y up, origin at the ankle; the ground at
 y = -ankle_height. ``q = (theta_ankle, theta_hip)``: the legs' angle from the vertical and the
 trunk's angle relative to the legs, both positive forward. ``tau`` is conjugate to ``q``.
 

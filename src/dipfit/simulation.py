@@ -35,7 +35,7 @@ if TYPE_CHECKING:
 
 __all__ = ["FALL_ANGLE", "Simulation", "SimulationResult", "StiffMode", "rk4_gain", "simulate", "stiff_mode"]
 
-#: A simulation "fell" when |theta_ankle| or |theta_hip| exceeds this [rad] (contracts: 60 deg).
+#: A simulation "fell" when |theta_ankle| or |theta_hip| exceeds this [rad] (60 deg).
 FALL_ANGLE = np.radians(60.0)
 
 def _fallen(q: np.ndarray) -> np.ndarray:
@@ -178,7 +178,7 @@ class SimulationResult:
                 f"saturation {'on' if self.saturation else 'off'}: {self.message})")
 
     def to_dataframe(self) -> pd.DataFrame:
-        """The contracted ``trajectory.csv`` columns (SI units).
+        """The ``trajectory.csv`` columns (SI units).
 
         Returns
         -------

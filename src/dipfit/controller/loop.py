@@ -1,6 +1,6 @@
 """The closed loop (paper section III-B, Fig. 5): a body, its gains and a strategy, in CasADi.
 
-Nominal torque (contracts, "Controller"), with e = x_target - x_head, de = dx_target - J dq and
+Nominal torque, with e = x_target - x_head, de = dx_target - J dq and
 J+ = J^T / (J J^T) the minimum-norm pseudoinverse of the head Jacobian::
 
     tau0 = diag(kp) J+ e + diag(kd) J+ de - diag(stiffness) q - diag(damping) dq
@@ -368,13 +368,13 @@ class ClosedLoop:
     # -- description -------------------------------------------------------------------
     @property
     def strategy_name(self) -> str:
-        """The contracted name of the strategy ("takeover", "paper-clamp", "paper-hip", or
+        """The name of the strategy ("takeover", "paper-clamp", "paper-hip", or
         "none" with the saturation off)."""
         return self.strategy.name
 
     @property
     def passive_name(self) -> str:
-        """The contracted name of the passive model ("linear", "riener-edrich" or "cubic")."""
+        """The name of the passive model ("linear", "riener-edrich" or "cubic")."""
         return self.passive.name
 
     @property

@@ -63,10 +63,10 @@ class PassiveParameter:
 
 
 class Passive:
-    """Base class: a passive model has a contracted ``name`` and gives the passive torque."""
+    """Base class: a passive model has a ``name`` and gives the passive torque."""
 
     name: ClassVar[str] = ""
-    """The contracted name (``--passive``)."""
+    """The name (``--passive``)."""
     linear: ClassVar[bool] = False
     """True for the paper's linear spring-damper (the model the identification fits)."""
     PARAMETERS: ClassVar[tuple[PassiveParameter, ...]] = ()
@@ -275,7 +275,7 @@ class RienerEdrich(Passive):
     """The relaxed hip and ankle of Riener and Edrich (1999), both legs, the knee locked, plus
     the Gains' linear damping (and, by default, a linear reflex spring).
 
-    Conversion to dipfit's q (contracts, "Units and frames"; docs/controller.md, "Nonlinear
+    Conversion to dipfit's q (docs/model.md, "Frames and signs"; docs/controller.md, "Nonlinear
     passive joints"): the DIP's feet are flat, so a forward lean of the legs, theta_ankle > 0, is
     ankle **dorsi**flexion: the published plantarflexion angle is ``a = -degrees(theta_ankle)``;
     theta_hip > 0 flexes the trunk on the legs, hip flexion: ``h = degrees(theta_hip)``; the knee
@@ -478,7 +478,7 @@ class CubicPassive(Passive):
         return -(stiffness + k2 * q**2) * q - (damping + b1 * speed) * dq
 
 
-#: The passive models by contracted name.
+#: The passive models by name.
 PASSIVES = {cls.name: cls for cls in (LinearPassive, RienerEdrich, CubicPassive)}
 
 

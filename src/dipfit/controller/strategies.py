@@ -78,10 +78,10 @@ class StrategyOutput:
 
 
 class Strategy:
-    """Base class: a strategy has a contracted ``name`` and builds its torque from LoopTerms."""
+    """Base class: a strategy has a ``name`` and builds its torque from LoopTerms."""
 
     name: ClassVar[str] = ""
-    """The contracted name (``--strategy``)."""
+    """The name (``--strategy``)."""
     saturation: ClassVar[bool] = True
     """Whether the strategy holds the ankle torque inside the base of support."""
 
@@ -551,7 +551,7 @@ class GivenShare(Strategy):
         return self.base.build(terms, hidden)
 
 
-#: The strategies by their contracted names (``--strategy``).
+#: The strategies by their names (``--strategy``).
 STRATEGIES = {cls.name: cls for cls in (Takeover, PaperClamp, PaperHip)}
 
 

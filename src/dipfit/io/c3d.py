@@ -5,7 +5,7 @@ roles, gaps, the facing direction, the angles) and the force plates
 ([`dipfit.io.forceplate`][dipfit.io.forceplate]: ezc3d's platform model, in SI), and returns a
 [`LabRecording`][dipfit.io.c3d.LabRecording]:
 
-- ``ankle_rad``, ``hip_rad`` (contracts: legs from the vertical, trunk relative to the legs,
+- ``ankle_rad``, ``hip_rad`` (legs from the vertical, trunk relative to the legs,
   positive forward) and ``head_m`` (head marker forward of the ankle) at the point rate;
 - ``cop_m``: the net CoP of the loaded plates, metres along the subject's forward axis from the
   ankle marker (both malleoli's mean where there are two), NaN in frames without one
@@ -60,7 +60,7 @@ class LabRecording:
     ----------
     data : pandas.DataFrame
         ``time_s``, ``ankle_rad``, ``hip_rad`` and, where available, ``head_m``, ``cop_m``
-        (NaN in frames without a CoP), ``target_m``; SI units, contracts' conventions.
+        (NaN in frames without a CoP), ``target_m``; SI units, dipfit's conventions (docs/model.md).
     rate_hz : float
         Sampling rate [Hz].
     axes : LabAxes or None

@@ -96,7 +96,7 @@ def load_subject(path: str | Path) -> Body:
     return subject_from(read_json(path), path)
 
 
-#: Keys of a trial sidecar and of its ``subject`` entry (contracts, "Trial files").
+#: Keys of a trial sidecar and of its ``subject`` entry.
 SIDECAR_KEYS = ("subject", "sampling_rate_hz", "source", "body")
 SUBJECT_KEYS = ("id", "mass_kg", "height_m", "foot_length_m")
 BODY_KEYS = {"legs": ("mass", "length", "com", "inertia"), "trunk": ("mass", "length", "com", "inertia"),

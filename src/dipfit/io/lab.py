@@ -3,7 +3,7 @@
 [`import_trial`][dipfit.io.lab.import_trial] reads a C3D file ([`read_c3d`][dipfit.io.c3d.read_c3d]),
 an OpenSim ``.trc`` ([`read_trc`][dipfit.io.opensim.read_trc]) or ``.mot`` / ``.sto``
 ([`read_mot`][dipfit.io.opensim.read_mot]),
-adds the target and the subject, and writes a trial in dipfit's format (contracts, "Trial
+adds the target and the subject, and writes a trial in dipfit's format (docs/data.md, "Trial
 files": the CSV with ``time_s``, ``target_m``, ``ankle_rad``, ``hip_rad`` and, where measured,
 ``head_m`` and ``cop_m``; the JSON sidecar with the subject, the rate and a ``source`` that says
 how every column was obtained), ready for ``dipfit analyze`` and ``dipfit fit``.

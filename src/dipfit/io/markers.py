@@ -18,7 +18,7 @@ the angle found, when no axis lies within ``AXIS_TOLERANCE_DEG`` of them. A give
 checked against the same markers, so a subject facing -x with ``forward="x"`` is an error, not
 an ankle angle of the wrong sign.
 
-**Angles** (contracts, "Units and frames"): with f and v the positions along forward and
+**Angles** (docs/model.md, "Frames and signs"): with f and v the positions along forward and
 vertical, theta_ankle = atan2(f_hip - f_ankle, v_hip - v_ankle) (legs from the vertical,
 positive forward) and theta_hip = atan2(f_top - f_hip, v_top - v_hip) - theta_ankle (trunk
 relative to the legs, positive when it flexes forward), "top" the head marker or the shoulder.

@@ -1,4 +1,4 @@
-"""Trial files (contracts, "Trial files"): a CSV of samples and a JSON sidecar of the same stem.
+"""Trial files: a CSV of samples and a JSON sidecar of the same stem.
 
 Files are read as data only (JSON, CSV): no pickle, no eval.
 """
@@ -847,9 +847,9 @@ def _check_standing(path: Path, data: pd.DataFrame, body: Body, rate: float, che
 
 def write_trial(path: str | Path, data: pd.DataFrame, *, subject: dict, sampling_rate: float, source: str,
                 body: Body | None = None) -> Path:
-    """Write a trial CSV and its JSON sidecar (contracts "Trial files").
+    """Write a trial CSV and its JSON sidecar (docs/data.md).
 
-    Only the trial columns of ``data`` are written, in the contracts' order, numbers with 9
+    Only the trial columns of ``data`` are written, in dipfit's column order, numbers with 9
     significant digits and ``time_s`` with every digit it needs to read back exactly; the data are not
     checked (read the trial back with [`read_trial`][dipfit.io.trial.read_trial] for that).
     Both files are written under temporary names and renamed into place: a failed or

@@ -189,7 +189,7 @@ def evaluate_body(
 
 
 def _evaluate_spec(spec: BodySpec) -> tuple[dict, pd.DataFrame]:
-    # The paper's subject has its own, narrower range (the and the paper's section IV).
+    # The paper's subject has its own, narrower range (the paper's section IV).
     window = (0.35, 0.60) if spec.name == "paper subject" else (0.30, 0.60)
     row, steps = evaluate_body(spec.body(), transition_range=window)
     head = {"body": spec.name, "table": spec.table, "sex": spec.sex}
