@@ -81,7 +81,7 @@ def main() -> None:
                   f"samples, {rate / base:.2f} x the shipped subject's; target at most 2), {table.mode}, "
                   f"{sum(r.success for r in table.results)}/{len(table.results)} steps, largest step share "
                   f"{100 * share:.0f} % (target at most 25 %)")
-    print(steal.summary())
+    print(steal)
 
 
 if __name__ == "__main__":
