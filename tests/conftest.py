@@ -1,4 +1,4 @@
-"""Shared fixtures: the paper's subject, its model, and the path to ../shared when present."""
+"""Shared fixtures: the paper's subject, its model, and the real (PDS) recordings the tests read."""
 
 from pathlib import Path
 
@@ -15,7 +15,10 @@ settings.register_profile("explore", derandomize=False)
 settings.load_profile("default")
 
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+# The PDS recordings (dos Santos et al. 2017, CC BY 4.0) the tests read travel with the checkout:
+# two are shipped in data/human/, the rest (only what the tests use) in tests/data/pds/, each folder
+# with its licence and attribution. A plain clone therefore runs these tests instead of skipping them.
+PDS_FOLDERS = (Path(__file__).resolve().parents[1] / "data" / "human", Path(__file__).resolve().parent / "data" / "pds")
 
 
 @pytest.fixture(scope="session")
@@ -29,8 +32,17 @@ def dip(body) -> DIP:
     return DIP(body)
 
 
+def pds_path(name: str) -> Path:
+    """The PDS file ``name`` (``PDS13static.txt``, ``PDS13CR1grf.txt.xz``, ...) in the checkout.
+
+    A missing file is an error, not a skip: the data are part of the repository."""
+    for folder in PDS_FOLDERS:
+        if (folder / name).is_file():
+            return folder / name
+    raise FileNotFoundError(f"{name} is in none of {[str(f) for f in PDS_FOLDERS]}")
+
+
 @pytest.fixture(scope="session")
-def shared() -> Path:
-    if not SHARED.is_dir():
-        pytest.skip("../shared is not beside this checkout")
-    return SHARED
+def pds():
+    """``pds(name)``: the path of a PDS file shipped with the checkout (see ``pds_path``)."""
+    return pds_path

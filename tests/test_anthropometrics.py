@@ -62,9 +62,9 @@ def test_winter_geometry_every_field_by_hand(body):
     assert body.foot.com_x == pytest.approx(0.5 * (0.82 - 0.24) * FOOT)  # 0.058 m
 
 
-def test_ankle_position_on_the_foot_matches_the_pds_static_trial(shared):
+def test_ankle_position_on_the_foot_matches_the_pds_static_trial(pds):
     # dos Santos et al. (2017) PeerJ 5:e3626, subject 13, foot length 0.2405 m (SOURCE.md).
-    markers = pd.read_csv(shared / "data/pds/PDS13static.txt", sep="\t").mean()
+    markers = pd.read_csv(pds("PDS13static.txt"), sep="\t").mean()
     ankle_heel, mt2_heel = [], []
     for side in "RL":
         ankle = (markers[f"{side}.Ankle_X"] + markers[f"{side}.Ankle.Medial_X"]) / 2

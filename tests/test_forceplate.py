@@ -24,12 +24,15 @@ def test_cop_matches_the_files_own_net_cop():
 
 
 @pytest.mark.parametrize("trial", ["PDS13OR1", "PDS13CR1"])
-def test_sway_measures_reproduce_the_data_set_authors_values(shared, trial):
+def test_sway_measures_reproduce_the_data_set_authors_values(pds, trial):
     """PDSinfoCOP.txt: the authors' own COPvelo [cm/s], COParea [cm^2] and COPmfreq [Hz] for each
     trial (dos Santos et al. 2017, figshare 10.6084/m9.figshare.4525082). The issue's acceptance
     is 1 %; measured: velocity 0.01-0.02 %, area 0.002 %, mean frequency 0.06-0.13 %."""
-    published = pd.read_csv(shared / "data" / "pds" / "PDSinfoCOP.txt", sep="\t").set_index("Trial").loc[trial]
-    measures = read_pds_grf(shared / "data" / "pds" / f"{trial}grf.txt").sway()
+    # PDSinfoCOP_PDS13.txt holds PDSinfoCOP.txt's header and these two trials' rows (SOURCE.md);
+    # the eyes-open file is the shipped one, the eyes-closed one is stored xz-compressed.
+    published = pd.read_csv(pds("PDSinfoCOP_PDS13.txt"), sep="\t").set_index("Trial").loc[trial]
+    name = f"{trial}grf.txt" if trial == "PDS13OR1" else f"{trial}grf.txt.xz"
+    measures = read_pds_grf(pds(name)).sway()
     assert measures.path_velocity_m_s * 100 == pytest.approx(published.COPvelo, rel=0.01)
     assert measures.ellipse_area_m2 * 1e4 == pytest.approx(published.COParea, rel=0.01)
     assert measures.mean_frequency_hz == pytest.approx(published.COPmfreq, rel=0.01)
@@ -37,10 +40,10 @@ def test_sway_measures_reproduce_the_data_set_authors_values(shared, trial):
     assert 0.5 < measures.path_velocity_ap_m_s / measures.path_velocity_m_s < 0.95
 
 
-def test_prietos_mean_frequency_is_not_the_authors_copmfreq(shared):
+def test_prietos_mean_frequency_is_not_the_authors_copmfreq():
     """Prieto et al. (1996)'s MFREQ = MVELO / (2 pi MDIST) is about twice COPmfreq on these data:
     the authors' value is the spectral mean frequency, not the circle-model one."""
-    recording = read_pds_grf(shared / "data" / "pds" / "PDS13OR1grf.txt")
+    recording = read_pds_grf(SHIPPED)
     measures = recording.sway()
     distance = np.hypot(recording.cop - recording.cop.mean(), recording.cop_ml - recording.cop_ml.mean()).mean()
     prieto = measures.path_velocity_m_s / (2 * np.pi * distance)

@@ -40,10 +40,10 @@ def write_trc(path, markers: dict, *, rate=RATE, units="mm", drop=()):
     return path
 
 
-def test_pds_static_trial_as_a_trc_file(shared, tmp_path):
+def test_pds_static_trial_as_a_trc_file(pds, tmp_path):
     """Real markers (PDS subject 13, static standing; Y up, facing +X): the facing direction and
     the vertical are found, and the angles equal a direct computation on the table."""
-    table = pd.read_csv(shared / "data" / "pds" / "PDS13static.txt", sep="\t")
+    table = pd.read_csv(pds("PDS13static.txt"), sep="\t")
     labels = sorted({c.rsplit("_", 1)[0] for c in table.columns if c != "Time"})
     markers = {label: table[[f"{label}_X", f"{label}_Y", f"{label}_Z"]].to_numpy().T for label in labels}
     recording = read_trc(write_trc(tmp_path / "static.trc", markers, units="m"))

@@ -64,7 +64,7 @@ FOOT_LENGTH_FRACTION = 0.152
 
 #: Horizontal distance from the heel to the ankle joint as a fraction of foot length.
 #: Neither table gives it. Measured on the static marker trial of subject 13 of the PDS data set
-#: (dos Santos et al. 2017, PeerJ 5:e3626; ``../shared/data/pds/PDS13static.txt``): the midpoint
+#: (dos Santos et al. 2017, PeerJ 5:e3626; ``data/human/PDS13static.txt``): the midpoint
 #: of the malleoli lies 0.054 m (right) and 0.060 m (left) in front of the heel marker, for a
 #: foot length of 0.2405 m, i.e. 0.22 and 0.25 of it; we take their mean, 0.24.
 ANKLE_FROM_HEEL_FRACTION = 0.24
