@@ -317,6 +317,20 @@ class Body:
             For a mass, height or foot length that is not a finite number or lies outside its
             plausible range (the message names the unit to use), a mass and height whose
             body-mass index lies outside 10-100 kg/m^2, or an unknown table.
+
+        Examples
+        --------
+        The paper's typical subject; lengths [m] and masses [kg] of its two segments, and its feet
+        [m from the ankle]:
+
+        >>> import dipfit as dp
+        >>> body = dp.Body.from_anthropometrics(75, 1.80, foot_length=0.20)
+        >>> round(body.legs.length, 3), round(body.trunk.length, 3)
+        (0.884, 0.846)
+        >>> round(body.legs.mass, 2), round(body.trunk.mass, 2), round(body.foot.mass, 2)
+        (21.98, 50.85, 2.18)
+        >>> round(body.foot.heel, 3), round(body.foot.toe, 3)
+        (-0.048, 0.152)
         """
         mass = _finite("mass", mass, "kg")
         height = _finite("height", height, "m")

@@ -124,6 +124,20 @@ def relative_phase(ankle, hip) -> np.ndarray:
     -------
     numpy.ndarray (N,)
         Relative phase of ankle to hip [deg], wrapped to [-180, 180].
+
+    Examples
+    --------
+    An ankle a quarter period ahead of the hip, then the two in anti-phase (the median leaves
+    out the transform's edges):
+
+    >>> import numpy as np
+    >>> from dipfit.metrics import relative_phase
+    >>> t = np.arange(0, 20, 0.01)
+    >>> hip = np.sin(2 * np.pi * 0.5 * t)
+    >>> round(float(np.median(relative_phase(np.cos(2 * np.pi * 0.5 * t), hip))), 1)
+    90.0
+    >>> round(float(np.median(np.abs(relative_phase(-hip, hip)))), 1)
+    180.0
     """
     ankle = np.asarray(ankle, dtype=float)
     hip = np.asarray(hip, dtype=float)
@@ -283,6 +297,14 @@ def transition_frequency(frequency, phase_deg, *, threshold: float = 90.0) -> fl
     float or None
         The interpolated crossing frequency [Hz]; None with fewer than two finite samples, if
         the sweep starts past the threshold, or if the phase never crosses.
+
+    Examples
+    --------
+    >>> from dipfit.metrics import transition_frequency
+    >>> round(transition_frequency([0.30, 0.35, 0.40], [2.0, 10.0, 170.0]), 3)
+    0.375
+    >>> transition_frequency([0.30, 0.35], [2.0, 10.0]) is None
+    True
     """
     f = np.asarray(frequency, dtype=float)
     p = np.asarray(phase_deg, dtype=float)

@@ -104,6 +104,22 @@ class DIP:
     BodyError
         When ``gravity`` is not a positive number (it acts downwards; its sign is not a
         convention to choose).
+
+    Examples
+    --------
+    Upright, the head is straight above the ankle; leaning both joints 5 deg forward moves it
+    and the centre of mass forward [m]:
+
+    >>> import numpy as np
+    >>> import dipfit as dp
+    >>> dip = dp.DIP(dp.Body.paper_subject())
+    >>> dip
+    DIP(75.0 kg, 1.80 m body; g = 9.81 m/s^2)
+    >>> float(dip.head_position([0.0, 0.0]))
+    0.0
+    >>> lean = np.radians([5.0, 0.0])
+    >>> round(float(dip.head_position(lean)), 3), np.round(dip.center_of_mass(lean), 3).tolist()
+    (0.151, [0.087, 0.976])
     """
 
     def __init__(self, body: Body, *, gravity: float = GRAVITY) -> None:

@@ -259,6 +259,17 @@ def stepped(
         twice; if ``periods`` or ``amplitude`` is not positive, the amplitude above 0.5 m or the
         offset more than 0.5 m from the ankle; or if the protocol is too long to simulate in the
         memory of this machine.
+
+    Examples
+    --------
+    The paper's protocol: 12 steps of 10 periods, 436 s; a short one of two steps:
+
+    >>> import dipfit as dp
+    >>> protocol = dp.stepped()
+    >>> len(protocol.frequencies), round(protocol.boundaries[-1], 1)
+    (12, 436.0)
+    >>> dp.stepped([0.2, 0.5], periods=4).boundaries
+    (0.0, 20.0, 28.0)
     """
     freqs = tuple(float(f) for f in np.atleast_1d(frequencies))
     if not freqs:

@@ -569,6 +569,22 @@ def simulate(
         If a step of the protocol is shorter than the sampling interval.
     UsageError
         If ``loop`` is not a ClosedLoop or ``protocol`` not a Protocol.
+
+    Examples
+    --------
+    Two steps of the paper's subject: in phase at 0.2 Hz, anti-phase at 0.6 Hz (relative phase
+    [deg], the ankle's and the hip's peak-to-peak [deg]):
+
+    >>> import dipfit as dp
+    >>> loop = dp.ClosedLoop(dp.DIP(dp.Body.paper_subject()))
+    >>> run = dp.simulate(loop, dp.stepped([0.2, 0.6], periods=6))
+    >>> run.fell
+    False
+    >>> steps = run.steps()[["frequency_hz", "relative_phase_deg", "ankle_ptp_deg", "hip_ptp_deg"]]
+    >>> steps.round({"relative_phase_deg": 0, "ankle_ptp_deg": 1, "hip_ptp_deg": 1})
+       frequency_hz  relative_phase_deg  ankle_ptp_deg  hip_ptp_deg
+    0           0.2                 3.0            4.6          4.6
+    1           0.6               174.0            5.0         26.2
     """
     if not isinstance(loop, ClosedLoop):
         hint = {"Body": ": make one with dp.ClosedLoop(dp.DIP(body))",

@@ -125,6 +125,12 @@ class Gains:
         Gains
             For the paper's subject, kp 2996/2995, kd 599/599, stiffness 902/299.5, damping
             50.5/29.9 (SI).
+
+        Examples
+        --------
+        >>> import dipfit as dp
+        >>> dp.Gains.default_for(dp.Body.paper_subject())
+        Gains(kp=(2996, 2995), kd=(599.2, 599), stiffness=(902.4, 299.5), damping=(50.53, 29.95))
         """
         normalised = np.array([NORMALISED_DEFAULTS[name] for name in GAIN_NAMES])
         return cls.from_vector(normalised * body_units(body, gravity))

@@ -302,6 +302,22 @@ class ClosedLoop:
     ControllerError
         For an unknown strategy, passive model or base of support, a bad sharpness, or gains
         that cannot hold the body upright.
+
+    Examples
+    --------
+    The paper's subject with its own default gains, the take-over and the functional base of
+    support (heel to metatarsal heads, [m from the ankle]); the head's standing position [m from
+    the ankle] and the posture that holds it [rad]; the same loop without the saturation:
+
+    >>> import dipfit as dp
+    >>> loop = dp.ClosedLoop(dp.DIP(dp.Body.paper_subject()))
+    >>> loop.bos, type(loop.strategy).__name__
+    ((-0.048, 0.116), 'Takeover')
+    >>> centre = loop.standing_target()
+    >>> round(centre, 3), [round(float(q), 4) for q in loop.equilibrium(centre)]
+    (0.071, [0.0262, 0.0302])
+    >>> type(loop.variant(saturation=False).strategy).__name__
+    'NoSaturation'
     """
 
     def __init__(

@@ -373,6 +373,26 @@ def read_trial(path: str | Path, *, checks: str = "strict") -> Trial:
         For any of the problems above, in the CSV or in its sidecar.
     UsageError
         If ``checks`` is neither "strict" nor "warn".
+
+    Examples
+    --------
+    A simulated step written with [`write_trial`][dipfit.io.trial.write_trial] (a CSV and its
+    JSON sidecar) and read back, checked; the angles come back to the 9 digits written:
+
+    >>> import tempfile
+    >>> from pathlib import Path
+    >>> import numpy as np
+    >>> import dipfit as dp
+    >>> run = dp.simulate(dp.ClosedLoop(dp.DIP(dp.Body.paper_subject())), dp.stepped([0.5], periods=4))
+    >>> subject = {"id": "paper-subject", "mass_kg": 75.0, "height_m": 1.80, "foot_length_m": 0.20}
+    >>> with tempfile.TemporaryDirectory() as folder:
+    ...     path = dp.write_trial(Path(folder) / "run.csv", run.to_dataframe(), subject=subject,
+    ...                           sampling_rate=100.0, source="dipfit simulate")
+    ...     trial = dp.read_trial(path)
+    >>> trial
+    Trial(run.csv: 800 samples at 100 Hz, 1 steps, subject 75.0 kg, 1.80 m)
+    >>> bool(np.allclose(trial.data.ankle_rad, run.q[:, 0], rtol=1e-8, atol=1e-12))
+    True
     """
     path = Path(path)
     if checks not in CHECKS:
