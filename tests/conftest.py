@@ -32,6 +32,16 @@ def dip(body) -> DIP:
     return DIP(body)
 
 
+@pytest.fixture(scope="session")
+def paper_subject_claims():
+    """``evaluate_body`` of the paper's subject (its row, its per-step table): the runs behind the
+    panel's first row (tests/test_bodies.py) and the README's paper-subject column
+    (tests/test_readme_claims.py), computed once for both."""
+    from dipfit.studies.bodies import evaluate_body
+
+    return evaluate_body(Body.paper_subject(), transition_range=(0.35, 0.60))
+
+
 def pds_path(name: str) -> Path:
     """The PDS file ``name`` (``PDS13static.txt``, ``PDS13CR1grf.txt.xz``, ...) in the checkout.
 

@@ -3,7 +3,13 @@ release rule that the hysteresis rests on.
 
 Every body runs with its own default gains (Gains.default_for) and the functional base of
 support. The claims and their sources are dipfit.studies.bodies.CLAIMS (the paper's Figs. 6,
-10, 12 and 13); the numeric windows are the issue's acceptance criteria.
+10, 12 and 13); the numeric windows are the issue's acceptance criteria, and stay the outer check.
+Inside them, each body's measurements are pinned to what dipfit measured (``MEASURED``), to the
+tolerances of tests/test_paper_claims.py's ``PIN``: half a unit of the digit the README prints,
+far above the integrator's error (1e-5 deg, 1e-6 Hz for a step four times finer) and float noise.
+The claims' windows are 10-40 times wider than the spread over the panel (in phase: 1.6-2.3 deg
+against a window of 20; transition 0.32-0.47 Hz against 0.30-0.60), so a regression for one body
+would pass them unseen.
 """
 
 import numpy as np
@@ -16,13 +22,53 @@ from dipfit.protocols import chirp, stepped
 from dipfit.simulation import simulate
 from dipfit.studies.bodies import CLAIMS, EXTENDED_FREQUENCIES, PANEL, evaluate_body
 
+#: Tolerances of the pinned values (tests/test_paper_claims.py's PIN, same reasons).
+PIN = {"transition_hz": 0.0005, "transition_no_saturation_hz": 0.0005, "transition_up_hz": 0.0005,
+       "transition_down_hz": 0.0005, "max_phase_to_0.25_deg": 0.05, "min_phase_from_0.60_deg": 0.5,
+       "paper-clamp_falls_at_hz": 1e-9, "paper-hip_falls_at_hz": 1e-9}  # a fall's step: exact
+
+#: What each body of the panel measured (``dipfit study bodies``, the extended stepped protocol),
+#: in the order of ``PIN``: transitions with and without the saturation, of the up and down
+#: chirps [Hz], the largest phase up to 0.25 Hz and the smallest from 0.60 Hz [deg], the steps
+#: [Hz] in which the two strict readings fall.
+MEASURED = {
+    "paper subject": (0.3742, 0.6371, 0.3633, 0.2388, 1.67, 175.77, 0.40, 0.40),
+    "small, small feet": (0.3249, 0.7251, 0.3414, 0.1956, 2.25, 178.01, 0.35, 0.35),
+    "large": (0.4733, 0.6370, 0.4732, 0.3523, 2.06, 174.85, 0.50, 0.50),
+    "tall, long feet": (0.4251, 0.6140, 0.4513, 0.3329, 1.62, 174.38, 0.45, 0.45),
+    "light female": (0.4246, 0.7106, 0.4461, 0.3050, 2.22, 177.75, 0.45, 0.45),
+    "medium": (0.4243, 0.6533, 0.4422, 0.3157, 1.72, 176.51, 0.45, 0.45),
+    "heavy": (0.4735, 0.6563, 0.4765, 0.3506, 2.12, 175.90, 0.50, 0.50),
+    "female": (0.4734, 0.6965, 0.4658, 0.3298, 2.19, 177.46, 0.50, 0.50),
+    "short, heavy": (0.4739, 0.6956, 0.4775, 0.3425, 2.23, 177.24, 0.50, 0.50),
+    "tall, light": (0.4251, 0.6298, 0.4487, 0.3289, 1.64, 175.35, 0.45, 0.45),
+}
+
+#: The same for the three bodies drawn at random by the default suite (seed 20261214; NumPy's
+#: default_rng streams are stable across versions), without the strict readings.
+MEASURED_RANDOM = [
+    (0.4738, 0.6840, 0.4774, 0.3455, 2.19, 176.88),
+    (0.4319, 0.6582, 0.4559, 0.3298, 2.13, 175.98),
+    (0.4319, 0.6591, 0.4558, 0.3284, 2.09, 176.29),
+]
+
+
+def assert_measures(row, measured, label):
+    names = list(PIN)[:len(measured)]
+    got = {name: row[name] for name in names}
+    off = {name: (got[name], value) for name, value in zip(names, measured, strict=True)
+           if got[name] is None or abs(got[name] - value) > PIN[name]}
+    assert not off, f"{label}: (measured now, pinned) beyond the pins' tolerances: {off}"
+
 
 @pytest.fixture(scope="module")
-def panel():
+def panel(paper_subject_claims):
     rows = {}
     for spec in PANEL:
-        window = (0.35, 0.60) if spec.name == "paper subject" else (0.30, 0.60)
-        rows[spec.name] = evaluate_body(spec.body(), transition_range=window)[0]
+        if spec.name == "paper subject":  # computed once for this module and the README's test
+            rows[spec.name] = paper_subject_claims[0]
+            continue
+        rows[spec.name] = evaluate_body(spec.body(), transition_range=(0.30, 0.60))[0]
     return pd.DataFrame.from_dict(rows, orient="index")
 
 
@@ -42,6 +88,16 @@ def test_the_panel_spans_the_requested_people():
 def test_every_claim_holds_for_every_body_of_the_panel(panel, claim):
     failing = panel.index[~panel[claim].astype(bool)].tolist()
     assert not failing, f"{CLAIMS[claim]}: fails for {failing}\n{panel.loc[failing].T}"
+
+
+def test_every_body_of_the_panel_measures_what_it_measured(panel):
+    assert set(panel.index) == set(MEASURED)
+    for name, measured in MEASURED.items():
+        assert_measures(panel.loc[name], measured, name)
+    # The spread over the panel, as the README prints it ("What the model reproduces").
+    assert panel["max_phase_to_0.25_deg"].max() < 2.3
+    assert panel["min_phase_from_0.60_deg"].min() > 174
+    assert panel.hysteresis_width_hz.between(0.115, 0.150).all()
 
 
 @pytest.mark.parametrize("strategy", ["paper-clamp", "paper-hip"])
@@ -89,11 +145,14 @@ def check_claims(body):
     failing = [claim for claim in CLAIMS if not row[claim]]
     assert not failing, (f"{body.mass:.1f} kg, {body.height:.3f} m, foot {body.foot.length:.3f} m: "
                          f"{failing}; {row}")
+    return row
 
 
 @pytest.mark.parametrize("k", range(3))
 def test_every_claim_holds_for_bodies_drawn_at_random(k):
-    check_claims(random_bodies(3, seed=20261214)[k])
+    body = random_bodies(3, seed=20261214)[k]
+    row = check_claims(body)
+    assert_measures(row, MEASURED_RANDOM[k], f"random body {k} ({body.mass:.1f} kg, {body.height:.3f} m)")
 
 
 @pytest.mark.slow
