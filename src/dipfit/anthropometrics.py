@@ -64,7 +64,7 @@ FOOT_LENGTH_FRACTION = 0.152
 
 #: Horizontal distance from the heel to the ankle joint as a fraction of foot length.
 #: Neither table gives it. Measured on the static marker trial of subject 13 of the PDS data set
-#: (dos Santos et al. 2017, PeerJ 5:e3626; ``../shared/data/pds/PDS13static.txt``): the midpoint
+#: (dos Santos et al. 2017, PeerJ 5:e3626; ``data/human/PDS13static.txt``): the midpoint
 #: of the malleoli lies 0.054 m (right) and 0.060 m (left) in front of the heel marker, for a
 #: foot length of 0.2405 m, i.e. 0.22 and 0.25 of it; we take their mean, 0.24.
 ANKLE_FROM_HEEL_FRACTION = 0.24
@@ -317,6 +317,20 @@ class Body:
             For a mass, height or foot length that is not a finite number or lies outside its
             plausible range (the message names the unit to use), a mass and height whose
             body-mass index lies outside 10-100 kg/m^2, or an unknown table.
+
+        Examples
+        --------
+        The paper's typical subject; lengths [m] and masses [kg] of its two segments, and its feet
+        [m from the ankle]:
+
+        >>> import dipfit as dp
+        >>> body = dp.Body.from_anthropometrics(75, 1.80, foot_length=0.20)
+        >>> round(body.legs.length, 3), round(body.trunk.length, 3)
+        (0.884, 0.846)
+        >>> round(body.legs.mass, 2), round(body.trunk.mass, 2), round(body.foot.mass, 2)
+        (21.98, 50.85, 2.18)
+        >>> round(body.foot.heel, 3), round(body.foot.toe, 3)
+        (-0.048, 0.152)
         """
         mass = _finite("mass", mass, "kg")
         height = _finite("height", height, "m")
