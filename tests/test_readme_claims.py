@@ -71,14 +71,7 @@ WORDS = {
     "never falls": ("upright", "yes"),
 }
 
-HYSTERESIS_STALE = pytest.mark.xfail(
-    strict=True, reason="README prints 0.366 Hz for the up chirp; the model gives 0.3633 Hz (as "
-                        "docs/controller.md's passive-joints table does): the README's rewrite is to "
-                        "print 0.363, then this mark goes")
-
-
-@pytest.mark.parametrize("claim", [pytest.param(c, marks=HYSTERESIS_STALE) if c == "hysteresis" else c
-                                   for c in NUMBERS])
+@pytest.mark.parametrize("claim", list(NUMBERS))
 def test_the_readme_prints_the_paper_subjects_numbers(paper_subject_claims, claim):
     row = paper_subject_claims[0]
     printed = printed_numbers(claim)
@@ -86,12 +79,6 @@ def test_the_readme_prints_the_paper_subjects_numbers(paper_subject_claims, clai
     assert len(printed) == len(keys), f"README row {claim!r}: numbers {printed}, expected {len(keys)}"
     for text, key in zip(printed, keys, strict=True):
         assert_printed(text, row[key], f"{claim} ({key})")
-
-
-def test_the_readme_prints_the_down_chirps_switch(paper_subject_claims):
-    # Checked on its own while the up chirp's number is stale (HYSTERESIS_STALE).
-    _up, down = printed_numbers("hysteresis")
-    assert_printed(down, paper_subject_claims[0]["transition_down_hz"], "hysteresis (transition_down_hz)")
 
 
 def test_both_strict_readings_fall_where_the_readme_says(paper_subject_claims):
