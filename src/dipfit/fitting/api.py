@@ -62,6 +62,7 @@ from dipfit.fitting.statistics import (
     lowband_excess,
     profile_check,
 )
+from dipfit.integrate import STIFFNESS_STRIDE_S, stiff_mode
 from dipfit.limits import require_fit_memory
 from dipfit.model import DIP
 from dipfit.progress import Progress, watched
@@ -724,10 +725,8 @@ def _assess(problem: _Problem, solved: _Solved, seconds: float, starts: int, agr
 
 
 def _unstable_discretisation(problem: _Problem, b: int, nodes: np.ndarray, sel: np.ndarray, estimate: np.ndarray):
-    """[`stiff_mode`][dipfit.simulation.stiff_mode] of the fitted loop along a step's fitted nodes
+    """[`stiff_mode`][dipfit.integrate.stiff_mode] of the fitted loop along a step's fitted nodes
     (every STIFFNESS_STRIDE_S), with the NLP's step: one RK4 step of the record's interval."""
-    from dipfit.simulation import STIFFNESS_STRIDE_S, stiff_mode
-
     record, loop = problem.records[b], problem.loop
     stride = max(1, round(STIFFNESS_STRIDE_S / record.dt))
     every = sel[sel < record.n - 1][::stride]

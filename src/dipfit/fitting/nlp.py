@@ -34,7 +34,7 @@ import numpy as np
 from dipfit._compile import compiled_all, evaluate, mapped
 from dipfit.controller import ClosedLoop
 from dipfit.fitting.problem import Record
-from dipfit.simulation import rk4
+from dipfit.integrate import rk4
 
 __all__ = [
     "SIGMA_REF", "EventSpec", "Layout", "block_width", "blocks", "chain", "interval_blocks", "layout", "seed_nodes",

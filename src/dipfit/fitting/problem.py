@@ -32,7 +32,7 @@ __all__ = ["MAX_DT", "Bounds", "Record", "ShareEvent", "ShareSchedule", "Step", 
 
 #: Longest sampling interval the fit accepts [s]: one RK4 step per sample stays accurate to
 #: h lambda = 0.35 for the fastest closed-loop pole upright (about 17 1/s). With the ankle
-#: saturated the hip adds a mode of 150-230 1/s (dipfit.simulation.stiff_mode, measured on
+#: saturated the hip adds a mode of 150-230 1/s (dipfit.integrate.stiff_mode, measured on
 #: three bodies), which RK4 holds only up to h = 12-19 ms: a step whose fitted loop one RK4 step
 #: a sample amplifies is ``Rejected_Unstable_Step`` (docs/failures.md), checked at its nodes.
 MAX_DT = 0.02
