@@ -178,7 +178,7 @@ def require_fit_memory(steps, source: str, *, joint: bool = False, rate: float |
     Parameters
     ----------
     steps
-        The [`Step`][dipfit.fitting.problem.Step] objects to fit (``time`` and ``frequency`` are used).
+        The [`Step`][dipfit.records.Step] objects to fit (``time`` and ``frequency`` are used).
     source
         Where they come from, for the message (a trial's path).
     joint

@@ -4,8 +4,10 @@
 frequency step by multiple shooting with Ipopt and returns a
 [`GainTable`][dipfit.fitting.api.GainTable]. Modules:
 
-- [`dipfit.fitting.problem`][dipfit.fitting.problem]: steps, records, bounds and the take-over
-  schedule;
+- [`dipfit.records`][dipfit.records] (below the fit, re-exported here): the steps and records a
+  fit reads, and the take-over schedule;
+- [`dipfit.fitting.problem`][dipfit.fitting.problem]: bounds, and the take-over schedule
+  estimated from the data;
 - [`dipfit.fitting.nlp`][dipfit.fitting.nlp]: the multiple-shooting NLP and the sensitivity
   recursion;
 - [`dipfit.fitting.statistics`][dipfit.fitting.statistics]: covariance, flags, whiteness,
@@ -17,7 +19,8 @@ frequency step by multiple shooting with Ipopt and returns a
 from dipfit._names import PASSIVE
 from dipfit.errors import FitError
 from dipfit.fitting.api import FitOptions, FitResult, GainTable, fit, fit_records, fit_step
-from dipfit.fitting.problem import Bounds, Record, ShareEvent, ShareSchedule, Step, estimate_schedule
+from dipfit.fitting.problem import Bounds, estimate_schedule
+from dipfit.records import Record, ShareEvent, ShareSchedule, Step
 
 __all__ = [
     "PASSIVE",

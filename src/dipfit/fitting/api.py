@@ -7,7 +7,7 @@ How a trial is fitted (docs/fit.md gives the measurements behind each choice):
    the hip, ``z``, is the controller's hidden state. The coordination seen in the measured angles
    says where it is (in-phase: the ankle strategy, z = 0; anti-phase: the hip, z = 1); between
    mode changes z follows the strategy's own dynamics
-   ([`ShareSchedule`][dipfit.fitting.problem.ShareSchedule]).
+   ([`ShareSchedule`][dipfit.records.ShareSchedule]).
    The time of each mode change is estimated by profiling the fit's cost over it.
 2. **Per-step fits**: each step on its own, multiple shooting with Ipopt
    ([`dipfit.fitting.nlp`][dipfit.fitting.nlp]),
@@ -49,7 +49,7 @@ from dipfit.controller import GAIN_NAMES, ClosedLoop, Gains, GivenShare, Takeove
 from dipfit.controller.passive import passive_by_name
 from dipfit.errors import FitError, UsageError
 from dipfit.fitting import nlp
-from dipfit.fitting.problem import Bounds, Record, ShareSchedule, Step, estimate_schedule
+from dipfit.fitting.problem import Bounds, estimate_schedule
 from dipfit.fitting.statistics import (
     MAX_LOWBAND_EXCESS,
     MAX_RELATIVE_SE,
@@ -66,6 +66,7 @@ from dipfit.integrate import STIFFNESS_STRIDE_S, stiff_mode
 from dipfit.limits import require_fit_memory
 from dipfit.model import DIP
 from dipfit.progress import Progress, watched
+from dipfit.records import Record, ShareSchedule, Step
 
 __all__ = ["FitOptions", "FitResult", "GainTable", "fit", "fit_records", "fit_step", "parameter_bounds",
            "parameter_reference"]

@@ -33,8 +33,8 @@ import numpy as np
 
 from dipfit._compile import compiled_all, evaluate, mapped
 from dipfit.controller import ClosedLoop
-from dipfit.fitting.problem import Record
 from dipfit.integrate import rk4
+from dipfit.records import Record
 
 __all__ = [
     "SIGMA_REF", "EventSpec", "Layout", "block_width", "blocks", "chain", "interval_blocks", "layout", "seed_nodes",
@@ -471,7 +471,7 @@ def record_data(record: Record, inputs: np.ndarray) -> np.ndarray:
     record : Record
         The record.
     inputs : numpy.ndarray (N-1, 3 n_inputs)
-        Its stage inputs ([`Record.stage_inputs`][dipfit.fitting.problem.Record.stage_inputs]).
+        Its stage inputs ([`Record.stage_inputs`][dipfit.records.Record.stage_inputs]).
 
     Returns
     -------

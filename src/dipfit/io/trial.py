@@ -193,7 +193,7 @@ class Trial:
                 f"subject {self.body.mass:.1f} kg, {self.body.height:.2f} m)")
 
     def fit_steps(self, frequencies=None) -> list:
-        """The trial's frequency steps as [`Step`][dipfit.fitting.problem.Step] objects, for a fit.
+        """The trial's frequency steps as [`Step`][dipfit.records.Step] objects, for a fit.
 
         Parameters
         ----------
@@ -214,7 +214,7 @@ class Trial:
             If a step cannot be fitted (fewer than two periods, sampled too slowly; the
             message is prefixed with the trial's path).
         """
-        from dipfit.fitting import Step
+        from dipfit.records import Step
 
         labels = self.data.frequency_hz.to_numpy()
         found = sorted(round(float(f), 4) for f in pd.unique(labels[np.isfinite(labels)]))
