@@ -8,13 +8,16 @@
   dynamics of the subject's own body and the centre of pressure they imply (eq. 1): an
   [`Analysis`][dipfit.analysis.Analysis].
 
-``SimulationResult.steps()`` and ``Trial.steps()`` return the same tables.
+``SimulationResult.steps()`` and ``Trial.steps()`` return the same tables. The functions read
+their argument's fields, not its class: a run is anything with a ``SteppedRun``'s fields (a
+``SimulationResult`` has them), a trial anything with a ``Recording``'s (a ``Trial``), so that
+this module imports neither the simulation nor the trial format, which call it.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
@@ -31,10 +34,11 @@ from dipfit.metrics import (
 )
 
 if TYPE_CHECKING:
+    from pathlib import Path
+
     import pandas as pd
 
-    from dipfit.io.trial import Trial
-    from dipfit.simulation import SimulationResult
+    from dipfit.anthropometrics import Body
 
 __all__ = ["DERIVATIVE_CUTOFF_HZ", "Analysis", "analyze", "chirp_transition", "simulation_steps"]
 
@@ -46,14 +50,53 @@ __all__ = ["DERIVATIVE_CUTOFF_HZ", "Analysis", "analyze", "chirp_transition", "s
 DERIVATIVE_CUTOFF_HZ = 2.5
 
 
-def simulation_steps(result: SimulationResult) -> pd.DataFrame:
+class SteppedRun(Protocol):
+    """What the per-step analysis reads of a run, per output sample, SI units (the fields of
+    ``dipfit.simulation.SimulationResult``)."""
+
+    time: np.ndarray
+    """Sample times (N,) [s]."""
+    q: np.ndarray
+    """Joint angles (N, 2): theta_ankle, theta_hip [rad]."""
+    tau: np.ndarray
+    """Joint torques (N, 2) [N m]."""
+    cop: np.ndarray
+    """Centre of pressure (N,) [m from the ankle]."""
+    step: np.ndarray
+    """Step label (step frequency [Hz]) of each sample."""
+    phase: np.ndarray
+    """Target phase (N,) [rad]."""
+    frequency: np.ndarray
+    """Target frequency at each sample (N,) [Hz]."""
+
+    @property
+    def fell(self) -> bool:
+        """Whether the run fell (its last step is then left out)."""
+        ...
+
+
+class Recording(Protocol):
+    """What [`analyze`][dipfit.analysis.analyze] reads of a trial (the fields of
+    ``dipfit.io.trial.Trial``)."""
+
+    path: Path
+    """The trial's file (named in messages and titles)."""
+    data: pd.DataFrame
+    """The samples: time_s, frequency_hz, target_m, ankle_rad, hip_rad [SI]."""
+    body: Body
+    """The subject's body."""
+    sampling_rate: float
+    """Samples per second [Hz]."""
+
+
+def simulation_steps(result: SteppedRun) -> pd.DataFrame:
     """Per-step metrics (``steps.csv`` columns) of a stepped
     [`SimulationResult`][dipfit.simulation.SimulationResult].
 
     Parameters
     ----------
     result : SimulationResult
-        A run of a stepped protocol.
+        A run of a stepped protocol (or anything with its fields: ``SteppedRun``).
 
     Returns
     -------
@@ -66,7 +109,7 @@ def simulation_steps(result: SimulationResult) -> pd.DataFrame:
     return pd.DataFrame(_simulation_step_columns(result), columns=list(STEP_COLUMNS))
 
 
-def _simulation_step_columns(result: SimulationResult, *, phi=None) -> dict[str, np.ndarray]:
+def _simulation_step_columns(result: SteppedRun, *, phi=None) -> dict[str, np.ndarray]:
     """[`simulation_steps`][dipfit.analysis.simulation_steps] as a dict of ``STEP_COLUMNS`` arrays
     (no pandas); ``phi`` the run's |relative phase| [deg] where the caller has it already."""
     kept = slice(None)
@@ -85,13 +128,13 @@ def _simulation_step_columns(result: SimulationResult, *, phi=None) -> dict[str,
     return steps
 
 
-def chirp_transition(result: SimulationResult) -> float | None:
+def chirp_transition(result: SteppedRun) -> float | None:
     """First 90 deg crossing of the 20 s moving mean of |relative phase| of a chirp.
 
     Parameters
     ----------
     result : SimulationResult
-        A run of a chirp protocol.
+        A run of a chirp protocol (its ``time``, ``q`` and ``frequency`` are read).
 
     Returns
     -------
@@ -144,13 +187,14 @@ class Analysis:
         return f"Analysis({len(self.steps)} steps, transition {transition})"
 
 
-def analyze(trial: Trial) -> Analysis:
+def analyze(trial: Recording) -> Analysis:
     """Section II's analysis of a trial: per-step metrics with torques by inverse dynamics.
 
     Parameters
     ----------
     trial : Trial
-        A subject's trial ([`read_trial`][dipfit.io.trial.read_trial]).
+        A subject's trial ([`read_trial`][dipfit.io.trial.read_trial]; its ``path``, ``data``,
+        ``body`` and ``sampling_rate`` are read).
 
     Returns
     -------
