@@ -2,6 +2,8 @@
 
 - [`dipfit.controller.gains`][dipfit.controller.gains]: [`Gains`][dipfit.controller.gains.Gains]
   and their body-scaled defaults;
+- [`dipfit.controller.terms`][dipfit.controller.terms]: what a strategy sees of the loop, the
+  symbolic terms of one instant ([`LoopTerms`][dipfit.controller.terms.LoopTerms]);
 - [`dipfit.controller.strategies`][dipfit.controller.strategies]: how the ankle saturation and the
   hip take-over act;
 - [`dipfit.controller.passive`][dipfit.controller.passive]: the passive joints, the paper's
@@ -11,7 +13,7 @@
 """
 
 from dipfit.controller.gains import DEFAULT_GAINS, GAIN_NAMES, NORMALISED_DEFAULTS, Gains, body_units
-from dipfit.controller.loop import BASES_OF_SUPPORT, ClosedLoop, CopLine, LoopTerms
+from dipfit.controller.loop import BASES_OF_SUPPORT, ClosedLoop
 from dipfit.controller.passive import (
     PASSIVE_MODELS,
     CubicPassive,
@@ -34,6 +36,7 @@ from dipfit.controller.strategies import (
     Takeover,
     strategy_by_name,
 )
+from dipfit.controller.terms import CopLine, LoopTerms
 from dipfit.errors import ControllerError
 
 __all__ = [

@@ -1,7 +1,7 @@
 """The passive joints: the paper's linear spring-damper and two nonlinear alternatives.
 
 A passive model gives the passive torque ``tau_p(q, dq)`` [N m] that the nominal torque of
-[`LoopTerms`][dipfit.controller.loop.LoopTerms] adds to the active PD terms::
+[`LoopTerms`][dipfit.controller.terms.LoopTerms] adds to the active PD terms::
 
     tau0 = diag(kp) J+ e + diag(kd) J+ de + tau_p(q, dq)
 

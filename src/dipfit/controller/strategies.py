@@ -1,9 +1,10 @@
 """How the ankle saturation and the hip take-over act: one small class per strategy.
 
-A strategy turns the paper's nominal torque (``tau0`` of [`LoopTerms`][dipfit.controller.loop.LoopTerms]) into the
+A strategy turns the paper's nominal torque (``tau0`` of [`LoopTerms`][dipfit.controller.terms.LoopTerms]) into the
 torque applied to the body, and declares the hidden states it needs (their names, units and
 bounds, so that a simulation starts them right and an identification can estimate them).
-[`ClosedLoop`][dipfit.controller.loop.ClosedLoop] composes a body, gains and one strategy:
+[`ClosedLoop`][dipfit.controller.loop.ClosedLoop] composes a body, gains and one strategy (a strategy sees
+the terms and the body and base of support, dipfit.controller.terms, never the loop's class):
 
 - [`NoSaturation`][dipfit.controller.strategies.NoSaturation] (``saturation=False``): the torque is exactly ``tau0``;
 - [`PaperClamp`][dipfit.controller.strategies.PaperClamp] (``"paper-clamp"``): the strict reading of the
@@ -29,7 +30,7 @@ import numpy as np
 from dipfit.errors import ControllerError
 
 if TYPE_CHECKING:  # pragma: no cover
-    from dipfit.controller.loop import ClosedLoop, LoopTerms
+    from dipfit.controller.terms import LoopSetting, LoopTerms
 
 __all__ = [
     "STRATEGIES",
@@ -85,7 +86,7 @@ class Strategy:
     saturation: ClassVar[bool] = True
     """Whether the strategy holds the ankle torque inside the base of support."""
 
-    def hidden_states(self, loop: ClosedLoop) -> tuple[HiddenState, ...]:
+    def hidden_states(self, loop: LoopSetting) -> tuple[HiddenState, ...]:
         """The hidden states this strategy adds to the loop (none by default).
 
         Parameters
@@ -100,7 +101,7 @@ class Strategy:
         """
         return ()
 
-    def initial_hidden(self, loop: ClosedLoop, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+    def initial_hidden(self, loop: LoopSetting, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         """The hidden states at the start of a run from the posture (q, dq): at rest.
 
         Parameters
@@ -317,7 +318,7 @@ class Takeover(Strategy):
             raise ControllerError(f"Takeover.latch_share = {self.latch_share}: must lie in (0, 0.5] "
                                   "(the take-over latches between it and twice it, and z is at most 1)")
 
-    def hidden_states(self, loop: ClosedLoop) -> tuple[HiddenState, ...]:
+    def hidden_states(self, loop: LoopSetting) -> tuple[HiddenState, ...]:
         """The memory z, the envelope E and the shadow loop's state.
 
         Parameters
@@ -343,7 +344,7 @@ class Takeover(Strategy):
             HiddenState("shadow_hip_rate", "rad/s", -10.0, 10.0, 0.1, "its hip angular velocity"),
         )
 
-    def initial_hidden(self, loop: ClosedLoop, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+    def initial_hidden(self, loop: LoopSetting, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         """The hidden states at rest: no take-over, the envelope empty, the shadow where the body is.
 
         Parameters
@@ -363,13 +364,13 @@ class Takeover(Strategy):
         # At rest: no take-over, the envelope empty, the internal model where the body is.
         return np.concatenate([[0.0, 0.0], np.asarray(q, float), np.asarray(dq, float)])
 
-    def pendulum_frequency(self, loop: ClosedLoop) -> float:
+    def pendulum_frequency(self, loop: LoopSetting) -> float:
         """omega_p = sqrt(g / h) of the swaying segments about the ankle [rad/s].
 
         Parameters
         ----------
-        loop : ClosedLoop
-            The loop whose body and gravity are used (h: ``Body.upright_com_height``).
+        loop : ClosedLoop or LoopTerms
+            The loop (or its terms) whose body and gravity are used (h: ``Body.upright_com_height``).
 
         Returns
         -------
@@ -378,14 +379,14 @@ class Takeover(Strategy):
         """
         return math.sqrt(loop.dip.gravity / loop.dip.body.upright_com_height)
 
-    def extrapolation_frequency(self, loop: ClosedLoop) -> float:
+    def extrapolation_frequency(self, loop: LoopSetting) -> float:
         """omega_0 = sqrt(g / l) of the extrapolated CoM, l the CoM height above the ground [rad/s].
 
         Parameters
         ----------
-        loop : ClosedLoop
-            The loop whose body and gravity are used (l: the swaying segments' upright centre of
-            mass height above the ankle plus the ankle height).
+        loop : ClosedLoop or LoopTerms
+            The loop (or its terms) whose body and gravity are used (l: the swaying segments'
+            upright centre of mass height above the ankle plus the ankle height).
 
         Returns
         -------
@@ -395,7 +396,7 @@ class Takeover(Strategy):
         body = loop.dip.body
         return math.sqrt(loop.dip.gravity / (body.upright_com_height + body.foot.ankle_height))
 
-    def com_gains(self, loop: ClosedLoop) -> tuple[float, float]:
+    def com_gains(self, loop: LoopSetting) -> tuple[float, float]:
         """(k_c [N/m], d_c [N s/m]) of the centre-of-mass term.
 
         ``k_c = m (r omega_p)^2`` and ``d_c = 2 zeta m r omega_p``, m the swaying segments' mass,
@@ -403,8 +404,8 @@ class Takeover(Strategy):
 
         Parameters
         ----------
-        loop : ClosedLoop
-            The loop whose body and gravity are used.
+        loop : ClosedLoop or LoopTerms
+            The loop (or its terms) whose body and gravity are used.
 
         Returns
         -------
@@ -433,9 +434,8 @@ class Takeover(Strategy):
         tau_d : casadi.SX
             The same torque before the clamp [N m], (2, 1).
         """
-        loop = terms.loop
         q, dq, jac = terms.q, terms.dq, terms.jacobian
-        middle = loop.com_reference
+        middle = terms.com_reference
         # The head task shifted to the hip, and the centre of mass held over the foot.
         nu = 1 - z * (1 - self.ankle_share)
         w_inv = ca.diag(ca.vertcat(nu, 1))
@@ -443,7 +443,7 @@ class Takeover(Strategy):
         null = ca.SX.eye(2) - ca.mtimes(pinv_w, jac)
         x_com, jac_com = terms.com(q)
         v_com = ca.mtimes(jac_com, dq)
-        k_c, d_c = self.com_gains(loop)
+        k_c, d_c = self.com_gains(terms)
         f_com = -k_c * (x_com - middle) - d_c * v_com
         com_term = z * ca.mtimes(null, jac_com.T / ca.mtimes(jac_com, jac_com.T)) * f_com
         tau_d = (terms.kp * pinv_w * terms.e + terms.kd * pinv_w * terms.de + terms.passive + com_term)
@@ -467,11 +467,10 @@ class Takeover(Strategy):
             (dz [1/s], dE [m/s], dq_s [rad/s], ddq_s [rad/s^2]); ``signals`` ``takeover``,
             ``xcom``, ``cop_shadow``, ``fits``, ``drive``, ``envelope``.
         """
-        loop = terms.loop
         z, envelope = hidden[0], hidden[1]
         q_s, dq_s = hidden[2:4], hidden[4:6]
         q, dq = terms.q, terms.dq
-        heel, toe = loop.bos
+        heel, toe = terms.bos
         middle, half = 0.5 * (heel + toe), 0.5 * (toe - heel)
         tau, _ = self.torque(terms, z)
         x_com, jac_com = terms.com(q)
@@ -496,7 +495,7 @@ class Takeover(Strategy):
         planned = terms.ramp(envelope - self.tolerance * half, self.gate_width)
         # ... or when the extrapolated centre of mass is about to leave the base of support within
         # the hip's rise time, the CoP staying where it is.
-        omega0 = self.extrapolation_frequency(loop)
+        omega0 = self.extrapolation_frequency(terms)
         xcom = x_com + v_com / omega0
         cop = terms.line(q, dq, tau[1]).cop(tau[0])
         probe = xcom + self.rise_time * omega0 * (xcom - cop)
