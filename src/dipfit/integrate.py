@@ -25,8 +25,27 @@ from dipfit.controller import ClosedLoop
 __all__ = ["FALL_WINDOW_S", "STIFFNESS_STRIDE_S", "StiffMode", "rk4", "rk4_gain", "stiff_mode"]
 
 
-def rk4(f: ca.Function, x, r0, r_half, r1, p, h: float):
-    """One classical RK4 step of ``dx = f(x, r, p)`` with the input r at t, t + h/2 and t + h."""
+def rk4(f: ca.Function, x, r0, r_half, r1, p, h: float) -> ca.SX:
+    """One classical RK4 step of ``dx = f(x, r, p)`` with the input r at t, t + h/2 and t + h.
+
+    Parameters
+    ----------
+    f : casadi.Function
+        The right-hand side ``(x, r, p) -> dx`` (a loop's ``ode_fn``).
+    x : casadi.SX or casadi.MX
+        The state at t.
+    r0, r_half, r1 : casadi.SX or casadi.MX
+        The input at t, t + h/2 and t + h.
+    p : casadi.SX or casadi.MX
+        The parameters.
+    h : float
+        The step [s].
+
+    Returns
+    -------
+    casadi.SX or casadi.MX
+        The state at t + h, of the type of the arguments.
+    """
     k1 = f(x, r0, p)
     k2 = f(x + h / 2 * k1, r_half, p)
     k3 = f(x + h / 2 * k2, r_half, p)
