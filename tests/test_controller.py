@@ -232,3 +232,28 @@ def test_a_step_too_coarse_for_the_saturated_loop_says_so_instead_of_reporting_a
 def test_a_fall_of_the_paper_clamp_is_still_a_fall_not_a_step_artefact(loops):
     run = simulate(loops["paper-clamp"], stepped())  # probe notes: the clamp alone cannot hold 0.4 Hz
     assert run.fell and run.unstable_step is None and run.message.startswith("fell at t =")
+
+
+@pytest.mark.parametrize("options", [
+    {},  # the defaults: the take-over, the functional base of support, the state memory
+    {"strategy": Takeover(decay_time=10.0), "sharpness": 10.0, "bos": (-0.04, 0.1), "memory": "input",
+     "passive": "cubic"},
+    {"saturation": False, "memory": "input", "passive": "riener-edrich"},
+])
+def test_a_loop_built_from_its_dict_is_the_same_loop(dip, options):
+    # to_dict / from_dict carry the fit's loop into a joblib worker: the rebuilt loop must have the
+    # same parameters and give the same closed-loop dynamics, at a random state and input.
+    gains = Gains.from_vector(Gains.default_for(dip.body).to_vector() * RNG.uniform(0.95, 1.05, 8))
+    loop = ClosedLoop(dip, gains, **options)
+    again = ClosedLoop.from_dict(loop.to_dict())
+    assert again is not loop and again.dip is not loop.dip
+    assert again.parameter_names == loop.parameter_names and again.state_names == loop.state_names
+    np.testing.assert_array_equal(again.parameter_vector(), loop.parameter_vector())
+    assert (again.saturation, again.strategy_name, again.passive_name, again.memory, again.bos_name, again.bos,
+            again.sharpness, again.n_inputs) == (loop.saturation, loop.strategy_name, loop.passive_name,
+                                                 loop.memory, loop.bos_name, loop.bos, loop.sharpness, loop.n_inputs)
+    x = np.concatenate([RNG.uniform(-0.05, 0.05, 2), RNG.uniform(-0.2, 0.2, 2),
+                        RNG.uniform(0, 0.5, loop.n_states - 4)])
+    r = np.concatenate([RNG.uniform(-0.02, 0.05, 4), RNG.uniform(0, 1, loop.n_inputs - 4)])
+    p = loop.parameter_vector()
+    np.testing.assert_array_equal(np.array(again.ode_fn(x, r, p)), np.array(loop.ode_fn(x, r, p)))

@@ -39,7 +39,7 @@ import numpy as np
 
 from dipfit._compile import compiled
 from dipfit._names import BOS_NAMES, PASSIVE_MODELS
-from dipfit.anthropometrics import METATARSAL_FROM_HEEL_FRACTION
+from dipfit.anthropometrics import METATARSAL_FROM_HEEL_FRACTION, Body
 from dipfit.controller.gains import GAIN_NAMES, Gains
 from dipfit.controller.passive import Passive, passive_by_name
 from dipfit.controller.strategies import GivenShare, HiddenState, NoSaturation, Strategy, strategy_by_name
@@ -732,6 +732,54 @@ class ClosedLoop:
                    "sharpness": self.sharpness, "bos": self.bos if self.bos_name == "explicit" else self.bos_name,
                    "memory": self.memory, "passive": self.passive, **changes}
         return ClosedLoop(self.dip, **options)
+
+
+    def to_dict(self) -> dict:
+        """The loop's description, from which [`from_dict`][dipfit.controller.loop.ClosedLoop.from_dict]
+        builds the same loop (in another process: a joblib worker rebuilds the fit's loop from it).
+
+        Returns
+        -------
+        dict
+            ``"body"`` ([`Body.to_dict`][dipfit.anthropometrics.Body.to_dict]), ``"gravity"``
+            [m/s^2], ``"gains"`` (the eight in the order of ``GAIN_NAMES``, SI), and the options
+            of [`ClosedLoop`][dipfit.controller.loop.ClosedLoop]: ``"saturation"``,
+            ``"strategy"`` and ``"passive"`` (the strategy and passive objects, frozen and
+            picklable), ``"sharpness"`` [1/(N m)] or None, ``"bos"`` (its name, or (heel, toe)
+            [m from the ankle]) and ``"memory"``.
+        """
+        return {"body": self.dip.body.to_dict(), "gravity": self.dip.gravity,
+                "gains": self.gains.to_vector().tolist(), "saturation": self.saturation,
+                "strategy": self._requested_strategy, "sharpness": self.sharpness,
+                "bos": self.bos if self.bos_name == "explicit" else self.bos_name, "memory": self.memory,
+                "passive": self.passive}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> ClosedLoop:
+        """The loop [`to_dict`][dipfit.controller.loop.ClosedLoop.to_dict] describes.
+
+        Parameters
+        ----------
+        data : dict
+            A loop's ``to_dict()``.
+
+        Returns
+        -------
+        ClosedLoop
+            A new loop on a new [`DIP`][dipfit.model.DIP] of the same body and gravity, with the
+            same gains and options.
+
+        Raises
+        ------
+        BodyError
+            When the body's description is refused
+            ([`Body.from_dict`][dipfit.anthropometrics.Body.from_dict]).
+        ControllerError
+            As [`ClosedLoop`][dipfit.controller.loop.ClosedLoop], for an invalid option.
+        """
+        dip = DIP(Body.from_dict(data["body"]), gravity=data["gravity"])
+        return cls(dip, Gains.from_vector(data["gains"]), saturation=data["saturation"], strategy=data["strategy"],
+                   sharpness=data["sharpness"], bos=data["bos"], memory=data["memory"], passive=data["passive"])
 
 
 def _base_of_support(dip: DIP, bos) -> tuple[str, tuple[float, float]]:

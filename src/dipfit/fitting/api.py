@@ -1056,23 +1056,8 @@ def _refit_step(loop: ClosedLoop, step: Step, schedule, bounds: Bounds, options:
 
 def _refit_job(args):
     """_refit_step in a joblib worker (the loop rebuilt from its description)."""
-    loop_spec, step, schedule, bounds, options, p_ref, current, candidates = args
-    return _refit_step(_loop_from_spec(loop_spec), step, schedule, bounds, options, p_ref, current, candidates)
-
-
-def _loop_spec(loop: ClosedLoop) -> dict:
-    base = loop.strategy.base if isinstance(loop.strategy, GivenShare) else loop.strategy
-    return {"body": loop.dip.body.to_dict(), "gravity": loop.dip.gravity, "saturation": loop.saturation,
-            "strategy": base if loop.saturation else "takeover", "sharpness": loop.sharpness,
-            "bos": loop.bos, "gains": loop.gains.to_vector().tolist(), "passive": loop.passive}
-
-
-def _loop_from_spec(spec: dict) -> ClosedLoop:
-    from dipfit.anthropometrics import Body
-
-    dip = DIP(Body.from_dict(spec["body"]), gravity=spec["gravity"])
-    return ClosedLoop(dip, Gains.from_vector(spec["gains"]), saturation=spec["saturation"], strategy=spec["strategy"],
-                      sharpness=spec["sharpness"], bos=spec["bos"], memory="input", passive=spec["passive"])
+    described, step, schedule, bounds, options, p_ref, current, candidates = args
+    return _refit_step(ClosedLoop.from_dict(described), step, schedule, bounds, options, p_ref, current, candidates)
 
 
 def _neighbours(results: list[FitResult], k: int) -> list[FitResult | None]:
@@ -1101,9 +1086,9 @@ def _with_more_starts(loop, steps, results, schedule, bounds, options, p_ref, pr
     if options.jobs > 1:
         from joblib import Parallel, delayed
 
-        spec = _loop_spec(loop)
+        described = loop.to_dict()
         redone = Parallel(n_jobs=options.jobs)(
-            delayed(_refit_job)((spec, step, schedule, bounds, options, p_ref, current, candidates))
+            delayed(_refit_job)((described, step, schedule, bounds, options, p_ref, current, candidates))
             for step, current, candidates in jobs)
     else:
         redone = []
