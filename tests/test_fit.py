@@ -162,7 +162,7 @@ def test_the_profile_check_widens_only_and_flags_what_it_widens_beyond_twofold(s
 def test_the_profile_checks_rule_sets_the_standard_errors_and_flags(saturated_trial, saturated_table, monkeypatch):
     # The rule as fit applies it, with the check's answer given: widened standard errors, and
     # "not_identifiable" for a widening beyond twofold or a widened standard error above 50 %.
-    from dipfit.fitting import api
+    from dipfit.fitting import api, assess
 
     trial = saturated_trial[0]
     fitted = next(r for r in saturated_table.results if all(f == "ok" for f in r.flags.values()))
@@ -174,7 +174,7 @@ def test_the_profile_checks_rule_sets_the_standard_errors_and_flags(saturated_tr
     widening[4 + 1] = 1.1 * MAX_PROFILE_WIDENING  # kp_hip: too far from its quadratic
     widening[4 + 2] = 1.01 * MAX_RELATIVE_SE / relative[2]  # kd_ankle: widened past 50 %
     nonlinear = widening > MAX_PROFILE_WIDENING
-    monkeypatch.setattr(api, "profile_check", lambda *args, **kwargs: (widening, nonlinear, np.ones((12, 4))))
+    monkeypatch.setattr(assess, "profile_check", lambda *args, **kwargs: (widening, nonlinear, np.ones((12, 4))))
     loop = api._fitting_loop(trial.body, saturation=True, strategy="takeover", bos="functional",
                              options=FitOptions())
     checked = api._profile_checked(loop, trial.fit_steps([fitted.frequency])[0], before, x0_free=True)

@@ -2,7 +2,7 @@
 
 ``dipfit.fit(trial)`` ([`fit`][dipfit.fitting.api.fit]) fits kp, kd, stiffness and damping per
 frequency step by multiple shooting with Ipopt and returns a
-[`GainTable`][dipfit.fitting.api.GainTable]. Modules:
+[`GainTable`][dipfit.fitting.results.GainTable]. Modules:
 
 - [`dipfit.fitting.problem`][dipfit.fitting.problem]: steps, records, bounds and the take-over
   schedule;
@@ -11,7 +11,7 @@ frequency step by multiple shooting with Ipopt and returns a
 - [`dipfit.fitting.statistics`][dipfit.fitting.statistics]: covariance, flags, whiteness,
   information criteria;
 - [`dipfit.fitting.api`][dipfit.fitting.api]: [`fit`][dipfit.fitting.api.fit],
-  [`FitOptions`][dipfit.fitting.api.FitOptions], [`GainTable`][dipfit.fitting.api.GainTable].
+  [`FitOptions`][dipfit.fitting.results.FitOptions], [`GainTable`][dipfit.fitting.results.GainTable].
 """
 
 from dipfit._names import PASSIVE

@@ -1,0 +1,321 @@
+"""What a fit returns and how it is asked for: [`FitOptions`][dipfit.fitting.results.FitOptions],
+a step's [`FitResult`][dipfit.fitting.results.FitResult] and the trial's
+[`GainTable`][dipfit.fitting.results.GainTable], with the fixed words they carry: a step's
+[`Status`][dipfit.fitting.results.Status] and a parameter's [`Flag`][dipfit.fitting.results.Flag].
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from dipfit._names import MAX_STARTS
+from dipfit.controller import GAIN_NAMES, Gains
+from dipfit.errors import FitError
+from dipfit.fitting.problem import Bounds, ShareSchedule
+from dipfit.fitting.statistics import MAX_LOWBAND_EXCESS
+
+__all__ = ["IPOPT_STATUS", "SUCCESS_STATUSES", "FitOptions", "FitResult", "GainTable"]
+
+
+IPOPT_STATUS = {
+    "Solve_Succeeded": "converged",
+    "Solved_To_Acceptable_Level": "converged to the acceptable tolerance",
+    "Maximum_Iterations_Exceeded": "stopped at the iteration limit without converging",
+    "Restoration_Failed": "failed: Ipopt's restoration phase could not find a feasible point",
+    "Infeasible_Problem_Detected": "failed: the continuity constraints could not be met",
+    "Error_In_Step_Computation": "failed: numerical trouble in the step computation",
+    "Invalid_Number_Detected": "failed: the model produced NaN or Inf (the body fell?)",
+    "Maximum_CpuTime_Exceeded": "stopped at the time limit",
+}
+SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+
+
+@dataclass(frozen=True)
+class FitOptions:
+    """How the NLP is solved and judged; every field has its unit or its reason.
+
+    The termination: Ipopt stops at its "acceptable" level once the relative change of the cost
+    stays below ``acceptable_obj_change_tol`` for ``acceptable_iter`` iterations with the
+    constraints met to ``acceptable_constr_viol_tol``. With the Gauss-Newton Hessian the dual
+    infeasibility only halves per iteration: the parameters move by less than 0.002 standard
+    errors over the 20 further iterations that ``tol`` alone would take at 0.1 Hz (measured).
+    """
+
+    sharpness: float = 10.0
+    """Sharpness of the smooth saturation inside the NLP [1/(N m)] (docs/controller.md)."""
+    tol: float = 1e-8
+    max_iter: int = 100
+    """Ipopt iterations per attempt (FitOptions.damping)."""
+    acceptable_tol: float = 1e-2
+    acceptable_iter: int = 2
+    acceptable_obj_change_tol: float = 1e-9
+    acceptable_constr_viol_tol: float = 1e-8
+    starts: int = 4
+    """Space-filling starts within the bounds, tried (with both neighbours' estimates and the
+    body's defaults) where a step fails, ends on a bound or disagrees with its neighbours; 0 to
+    64."""
+    further_starts: bool = True
+    """Retry the steps that need it (above); False keeps each step's one start (a comparison of
+    candidate models, where a wrong model's local minima do not change the choice)."""
+    jobs: int = 1
+    """Joblib workers for the further starts."""
+    seed: int = 0
+    """Seed of the space-filling starts."""
+    min_explained: float = 0.5
+    """A fit must explain this fraction of the angles' variance about their means."""
+    max_lowband_excess: float = MAX_LOWBAND_EXCESS
+    """Residual power at the target's time scale, in units of the noise's, above which a fit is
+    ``Rejected_Model_Mismatch`` (statistics.lowband_excess)."""
+    profile_events: bool = True
+    """Estimate the time of each change of coordination mode (within its window) in the NLP."""
+    ipopt: tuple = ()
+    """Further Ipopt options as (name, value) pairs."""
+    damping: tuple = (1.0, 10.0, 100.0)
+    """Levenberg-Marquardt damping added to the Gauss-Newton Hessian on the velocities and scaled
+    parameters (units of the scaled cost), tried in turn: a solve that does not converge within
+    ``max_iter`` goes on from its last iterate with the next one. Without it the Gauss-Newton steps
+    cycle where the smooth clamp bends the constraints sharply (a twin's 0.40 Hz step, CoP on the
+    edge of the foot: 200 iterations without converging, against 26 with 1.0); a 0.10 Hz step of
+    another seed cycled with 1.0 and converged in 17 iterations with 10. The optimum is the same."""
+
+    def __post_init__(self) -> None:
+        for name in ("sharpness", "tol", "acceptable_tol"):
+            if not (np.isfinite(getattr(self, name)) and getattr(self, name) > 0):
+                raise FitError(f"FitOptions.{name} = {getattr(self, name)}: must be positive")
+        if not self.damping or not all(np.isfinite(d) and d >= 0 for d in self.damping):
+            raise FitError(f"FitOptions.damping = {self.damping}: give one or more non-negative numbers")
+        for name in ("max_iter", "jobs", "acceptable_iter"):
+            if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < (1 if name == "jobs" else 0):
+                raise FitError(f"FitOptions.{name} = {getattr(self, name)}: must be a whole number")
+        if int(self.starts) != self.starts or not 0 <= self.starts <= MAX_STARTS:
+            raise FitError(f"FitOptions.starts = {self.starts}: give a whole number of starts from 0 to {MAX_STARTS}")
+
+    def ipopt_options(self) -> tuple:
+        """The Ipopt options of a solve: MUMPS settings, the termination fields, then ``ipopt``.
+
+        Returns
+        -------
+        tuple of (str, value) pairs
+            Sorted by name (hashable, so that equal options share one cached solver); the
+            pairs of ``ipopt`` override the others.
+        """
+        # MUMPS with the AMD ordering and without its scalings: on the 43,600-sample whole trial
+        # 3 times faster than QAMD with the default scalings (16 against 52 s, the same iterates).
+        # No least-squares estimate of the constraints' first multipliers (constr_mult_init_max
+        # 0: they start at zero): with the Gauss-Newton Hessian, which does not depend on them, a
+        # full step's multipliers do not depend on where they started, so only the first
+        # iterate's error measure changes; the estimate costs a factorisation of its own, 0.45 s
+        # of the whole trial's 5.05 s solve (median of 4), with the same iterates to the last
+        # digit there and in all twelve saturated steps of the reference subject (measured).
+        options = {"mumps_pivot_order": 0, "mumps_permuting_scaling": 0, "mumps_scaling": 0,
+                   "constr_mult_init_max": 0.0,
+                   "tol": self.tol, "max_iter": int(self.max_iter), "acceptable_tol": self.acceptable_tol,
+                   "acceptable_iter": int(self.acceptable_iter),
+                   "acceptable_obj_change_tol": self.acceptable_obj_change_tol,
+                   "acceptable_constr_viol_tol": self.acceptable_constr_viol_tol, **dict(self.ipopt)}
+        return tuple(sorted(options.items()))
+
+
+@dataclass
+class FitResult:
+    """The fit of one step. Failed steps have ``gains`` None and NaN standard errors,
+    correlations and flags "failed"."""
+
+    frequency: float
+    success: bool
+    status: str
+    """Ipopt's return status, or Rejected_Poor_Fit / Rejected_Model_Mismatch /
+    Rejected_Unstable_Step."""
+    message: str
+    gains: Gains | None
+    se: np.ndarray
+    """Standard errors of the parameters (``names``: the eight gains, then a nonlinear passive
+    model's fitted fields), SI units (inf: undetermined); from [`fit`][dipfit.fitting.api.fit]
+    and [`fit_step`][dipfit.fitting.api.fit_step], those of the ``ok`` parameters widened by the
+    profile check (``extra["profile_widening"]``)."""
+    correlation: np.ndarray
+    """Correlation matrix of the parameters (``names`` x ``names``), within [-1, 1] (NaN where
+    undefined)."""
+    flags: dict
+    """Per parameter: "ok", "at_bound", "not_identifiable" (or "failed")."""
+    rmse_deg: tuple[float, float]
+    cost: float
+    """The NLP's scaled cost of the step, 1/2 sum((q - y) / 1e-3 rad)^2."""
+    iterations: int
+    seconds: float
+    time: np.ndarray
+    measured: np.ndarray
+    fitted: np.ndarray
+    """Fitted joint angles (N, 2) [rad]: the single-shooting trajectory of the fit."""
+    noise_sd: float = float("nan")
+    """Residual standard deviation [rad] (the noise estimate behind the standard errors)."""
+    starts: int = 1
+    starts_agreeing: int = 1
+    """Converged starts whose estimate lies within one standard error of the best one."""
+    aic: float = float("nan")
+    bic: float = float("nan")
+    whiteness_p: float = float("nan")
+    """Ljung-Box p-value of the residuals (the smaller of the two joints')."""
+    lowband_excess: float = float("nan")
+    """Residual power at the target's time scale in units of the noise's (the larger joint's):
+    about 1 for a right model."""
+    share: np.ndarray | None = None
+    """Take-over share z at each sample (None without the take-over)."""
+    extra: dict = field(default_factory=dict)
+    names: tuple = GAIN_NAMES
+    """The parameters of ``se``, ``correlation`` and ``flags``: the loop's ``parameter_names``."""
+    passive: dict = field(default_factory=dict)
+    """A nonlinear passive model's fitted fields and their estimates [their units] (empty for the
+    linear and Riener-Edrich models, whose passive parameters are the Gains')."""
+
+    def vector(self) -> np.ndarray:
+        """All estimated parameters in the order of ``names`` [SI] (NaN for a failed step).
+
+        Returns
+        -------
+        numpy.ndarray
+            The eight gains, then the passive model's fitted fields; shape (len(names),).
+        """
+        if not self.success or self.gains is None:
+            return np.full(len(self.names), np.nan)
+        return np.concatenate([self.gains.to_vector(), [self.passive[n] for n in self.names[8:]]])
+
+    def to_row(self) -> dict:
+        """One row of ``gains.csv``: the contracted columns, then success, message, the flags,
+        starts, starts_agreeing, AIC, BIC, the whiteness p-value, the noise and the share.
+
+        Returns
+        -------
+        dict
+            Column name to value: the eight parameters [SI] and their standard errors (NaN for a
+            failed step), ``rmse_ankle_deg`` and ``rmse_hip_deg`` [deg], ``cost``, ``status``,
+            ``iterations``, ``seconds``, ``success``, ``message``, ``<name>_flag``, ``starts``,
+            ``starts_agreeing``, ``aic``, ``bic``, ``whiteness_p``, ``lowband_excess``,
+            ``noise_sd_deg`` [deg] and ``share_mean`` (NaN without the take-over); then, for a
+            nonlinear passive model's fitted fields, ``<name>``, ``<name>_se`` and
+            ``<name>_flag``.
+        """
+        ok = self.success and self.gains is not None
+        values = self.vector()
+        se = self.se if ok else np.full(len(self.names), np.nan)
+        row = {"frequency_hz": self.frequency}
+        row.update(dict(zip(GAIN_NAMES, values[:8], strict=True)))
+        row.update({f"{n}_se": v for n, v in zip(GAIN_NAMES, se[:8], strict=True)})
+        row.update({"rmse_ankle_deg": self.rmse_deg[0], "rmse_hip_deg": self.rmse_deg[1], "cost": self.cost,
+                    "status": self.status, "iterations": self.iterations, "seconds": self.seconds,
+                    "success": self.success, "message": self.message})
+        row.update({f"{n}_flag": self.flags.get(n, "failed") if ok else "failed" for n in GAIN_NAMES})
+        row.update({"starts": self.starts, "starts_agreeing": self.starts_agreeing, "aic": self.aic,
+                    "bic": self.bic, "whiteness_p": self.whiteness_p, "lowband_excess": self.lowband_excess,
+                    "noise_sd_deg": float(np.degrees(self.noise_sd)),
+                    "share_mean": float(np.mean(self.share)) if self.share is not None else np.nan})
+        for j, name in enumerate(self.names[8:], start=8):
+            row.update({name: values[j], f"{name}_se": se[j],
+                        f"{name}_flag": self.flags.get(name, "failed") if ok else "failed"})
+        return row
+
+    def __repr__(self) -> str:
+        state = "ok" if self.success else f"FAILED ({self.status})"
+        flagged = [n for n, f in self.flags.items() if f != "ok"] if self.success else []
+        return (f"FitResult({self.frequency:.2f} Hz, {state}, rmse {self.rmse_deg[0]:.3f}/{self.rmse_deg[1]:.3f} deg"
+                + (f", flagged {flagged}" if flagged else "") + ")")
+
+
+class GainTable:
+    """Per-step fits as a table (a row a step, the ``gains.csv`` columns) plus the results and the
+    trial's own numbers (``mode``, ``schedule``, ``aic``, ``bic``, ``seconds``).
+
+    Parameters
+    ----------
+    results : list of FitResult
+        A result per step, in the order of the steps.
+    mode : str
+        ``"per-step"`` (default) or ``"whole-trial"``: how the results were fitted.
+    schedule : ShareSchedule, optional
+        The take-over schedule of the fit (None without the take-over).
+    aic, bic : float
+        The trial's information criteria (default NaN).
+    seconds : float
+        Wall time of the fit [s] (default NaN).
+    bounds : Bounds, optional
+        The bounds the fit used (drawn by [`plot`][dipfit.fitting.results.GainTable.plot]).
+    notes : tuple of str
+        What the fit had to say (e.g. why the whole-trial fit was not used).
+    passive : str
+        The passive model fitted (default ``"linear"``).
+    """
+
+    def __init__(self, results: list[FitResult], *, mode: str = "per-step", schedule: ShareSchedule | None = None,
+                 aic: float = float("nan"), bic: float = float("nan"), seconds: float = float("nan"),
+                 bounds: Bounds | None = None, notes: tuple = (), passive: str = "linear") -> None:
+        self.results = list(results)
+        self.mode, self.schedule, self.aic, self.bic, self.seconds = mode, schedule, aic, bic, seconds
+        self.bounds, self.notes, self.passive = bounds, tuple(notes), passive
+
+    def to_dataframe(self) -> pd.DataFrame:
+        """The table of ``gains.csv``.
+
+        Returns
+        -------
+        pandas.DataFrame
+            A row per step: [`FitResult.to_row`][dipfit.fitting.results.FitResult.to_row].
+        """
+        return pd.DataFrame([r.to_row() for r in self.results])
+
+    def correlations(self) -> pd.DataFrame:
+        """Tidy correlations: frequency_hz, parameter_a, parameter_b, correlation (NaN for failed steps).
+
+        Returns
+        -------
+        pandas.DataFrame
+            64 rows per step, one per ordered pair of parameters (GAIN_NAMES; more with a
+            nonlinear passive model's fitted fields).
+        """
+        rows = []
+        for r in self.results:
+            for i, a in enumerate(r.names):
+                for j, b in enumerate(r.names):
+                    rows.append({"frequency_hz": r.frequency, "parameter_a": a, "parameter_b": b,
+                                 "correlation": r.correlation[i, j] if r.success else np.nan})
+        return pd.DataFrame(rows)
+
+    @property
+    def all_failed(self) -> bool:
+        return not any(r.success for r in self.results)
+
+    def plot(self, *, truth: Gains | None = None, ax=None) -> np.ndarray:
+        """Gains against frequency with standard errors, the bounds, the truth when known, gaps at
+        failed steps and flagged parameters marked; returns the matplotlib axes (2 x 2).
+
+        Parameters
+        ----------
+        truth : Gains, optional
+            The generating gains of a twin experiment, drawn dashed.
+        ax : array of matplotlib.axes.Axes (2, 2), optional
+            Axes to draw on (kp, kd, stiffness, damping); default a new figure.
+
+        Returns
+        -------
+        numpy.ndarray of matplotlib.axes.Axes (2, 2)
+            The axes; ``ax`` itself when given.
+        """
+        from dipfit.plots import gains_figure
+
+        fig = gains_figure(self.to_dataframe(), bounds=self.bounds, truth=truth, axes=ax)
+        return np.array(fig.axes).reshape(2, 2) if ax is None else ax
+
+    def __len__(self) -> int:
+        return len(self.results)
+
+    def __repr__(self) -> str:
+        ok = sum(r.success for r in self.results)
+        joints = "" if self.passive == "linear" else f", {self.passive} passive joints"
+        return (f"GainTable({len(self.results)} steps, {ok} fitted, mode {self.mode}{joints}, AIC {self.aic:.1f}, "
+                f"{self.seconds:.1f} s)")
+
+    def _repr_html_(self) -> str:
+        columns = ["frequency_hz", *GAIN_NAMES, "status"]
+        return self.to_dataframe()[columns].to_html(index=False, float_format=lambda v: f"{v:.4g}")

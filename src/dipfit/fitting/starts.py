@@ -1,0 +1,146 @@
+"""The starts policy: which steps get further starts (failed, on a bound, or apart from both
+neighbours), which starts (both neighbours' estimates, the body's defaults and space-filling
+points within the bounds), and the refits from them, in turn or on joblib workers
+(``FitOptions.jobs``); the lowest converged cost wins.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from dipfit.controller import GAIN_NAMES, ClosedLoop
+from dipfit.fitting.assess import _agreeing, _assess
+from dipfit.fitting.problem import Bounds, Record, Step
+from dipfit.fitting.results import SUCCESS_STATUSES, FitOptions, FitResult
+from dipfit.fitting.solve import _Problem, parameter_bounds
+from dipfit.progress import Progress
+
+__all__: list[str] = []
+
+
+def _space_filling(n: int, lower: np.ndarray, upper: np.ndarray, seed: int) -> np.ndarray:
+    """n points of a Latin hypercube, log-uniform within the bounds (scaled units): each of the n
+    strata of every parameter's log-range holds one point. In NumPy: scipy's Sobol sequence
+    initialises its tables in compiled code that swallows a Ctrl-C arriving then (measured:
+    ``dipfit fit`` went on and wrote its results)."""
+    if n == 0:
+        return np.empty((0, lower.size))
+    rng = np.random.default_rng(seed)
+    low = np.log(np.maximum(lower, 1e-3))
+    high = np.log(np.maximum(upper, np.exp(low) * (1 + 1e-9)))
+    strata = np.column_stack([rng.permutation(n) for _ in range(lower.size)])
+    points = (strata + rng.uniform(size=(n, lower.size))) / n
+    return np.exp(low + points * (high - low))
+
+
+def _needs_starts(result: FitResult, neighbours: list[FitResult]) -> bool:
+    """A step gets further starts when it failed, ends on a bound, or disagrees with both
+    converged neighbours by more than four standard errors in two or more parameters (the eight
+    gains: a passive model's fitted fields, shared in the whole trial, may rest on a bound).
+    A step whose discretisation is unstable does not: the sampling rate, not the start, is wrong."""
+    if result.status == "Rejected_Unstable_Step":
+        return False
+    if not result.success or "at_bound" in [result.flags[n] for n in GAIN_NAMES]:
+        return True
+    good = [n for n in neighbours if n is not None and n.success]
+    if len(good) < 1:
+        return False
+    mine = result.vector()
+    disagree = []
+    for n in good:
+        z = np.abs(mine - n.vector()) / np.sqrt(result.se**2 + n.se**2)
+        disagree.append(np.sum(z > 4) >= 2)
+    return all(disagree)
+
+
+def _further_starts(problem_starts: list[np.ndarray], result: FitResult, neighbours, p_ref, bounds, options, k):
+    """Starts (SI) for a step that needs them: both neighbours, the defaults, space-filling points."""
+    starts = [n.vector() for n in neighbours if n is not None and n.success]
+    starts.append(p_ref.copy())
+    lower, upper = bounds
+    starts += list(_space_filling(options.starts, lower / p_ref, upper / p_ref, options.seed + k) * p_ref)
+    return starts
+
+
+def _refit_step(loop: ClosedLoop, step: Step, schedule, bounds: Bounds, options: FitOptions, p_ref: np.ndarray,
+                current: FitResult, candidates: list[np.ndarray], progress: Progress | None = None) -> FitResult:
+    """A step refitted from further starts (SI), in turn, keeping the lowest converged cost; it
+    stops as soon as another start reaches the best solution again (within one standard error).
+    ``progress`` hears of each start (as a note) and of each solve's iterations."""
+    started = time.perf_counter()
+    problem = _Problem(loop, [Record.of_step(step, schedule)], schedule, (), bounds, options, p_ref)
+    best, agreeing, tried, iterations = current, 1 if current.success else 0, 0, current.iterations
+    for number, start in enumerate(candidates, start=1):
+        if progress is not None:
+            progress(0, 0, f"{step.frequency:.2f} Hz: further start {number} of at most {len(candidates)}, "
+                           f"{time.perf_counter() - started:.0f} s")
+        problem.label = f"{step.frequency:.2f} Hz, start {number}/{len(candidates)}"
+        solved = problem.solve(problem.initial_w(np.asarray(start, float)[None, :] / p_ref), progress=progress)
+        tried += 1
+        iterations += solved.iterations
+        if solved.status not in SUCCESS_STATUSES:
+            continue
+        candidate = _assess(problem, solved, 0.0, 1, 1)[0]
+        if not candidate.success:
+            continue
+        if best.success and _agreeing(best.vector() / p_ref, [candidate.vector() / p_ref], best.se / p_ref):
+            agreeing += 1
+            break  # found again from elsewhere: the best solution stands
+        if not best.success or candidate.cost < best.cost:
+            best, agreeing = candidate, 1
+    best.starts = current.starts + tried
+    best.starts_agreeing = agreeing
+    best.iterations = iterations
+    best.seconds = current.seconds + time.perf_counter() - started
+    return best
+
+
+def _refit_job(args):
+    """_refit_step in a joblib worker (the loop rebuilt from its description)."""
+    described, step, schedule, bounds, options, p_ref, current, candidates = args
+    return _refit_step(ClosedLoop.from_dict(described), step, schedule, bounds, options, p_ref, current, candidates)
+
+
+def _neighbours(results: list[FitResult], k: int) -> list[FitResult | None]:
+    """Step k's neighbours in the chain: the one before and the one after (None at an end)."""
+    return [results[k - 1] if k > 0 else None, results[k + 1] if k + 1 < len(results) else None]
+
+
+def _needing_starts(results: list[FitResult]) -> list[int]:
+    """The steps that need further starts (``_needs_starts``)."""
+    return [k for k in range(len(results)) if _needs_starts(results[k], _neighbours(results, k))]
+
+
+def _with_more_starts(loop, steps, results, schedule, bounds, options, p_ref, progress) -> list[FitResult]:
+    """Re-fit the steps that need it from further starts (_refit_step); keep each step's best."""
+    todo = _needing_starts(results)
+    if not todo:
+        return results
+    if progress is not None:
+        progress(0, len(todo), f"further starts for {len(todo)} step(s): "
+                               + ", ".join(f"{steps[k].frequency:.2f} Hz" for k in todo))
+    jobs = []
+    for k in todo:
+        candidates = _further_starts([], results[k], _neighbours(results, k), p_ref, parameter_bounds(loop, bounds),
+                                     options, k)
+        jobs.append((steps[k], results[k], candidates))
+    if options.jobs > 1:
+        from joblib import Parallel, delayed
+
+        described = loop.to_dict()
+        redone = Parallel(n_jobs=options.jobs)(
+            delayed(_refit_job)((described, step, schedule, bounds, options, p_ref, current, candidates))
+            for step, current, candidates in jobs)
+    else:
+        redone = []
+        for number, (step, current, candidates) in enumerate(jobs, start=1):
+            redone.append(_refit_step(loop, step, schedule, bounds, options, p_ref, current, candidates, progress))
+            if progress is not None:
+                r = redone[-1]
+                progress(number, len(jobs), f"further starts, {r.frequency:.2f} Hz: {r.starts} starts, "
+                                            f"{r.starts_agreeing} agreeing, {'ok' if r.success else r.status}")
+    for k, new in zip(todo, redone, strict=True):
+        results[k] = new
+    return results
