@@ -35,7 +35,7 @@ _NAMES = {
     "simulate": "dipfit.simulation", "Simulation": "dipfit.simulation", "SimulationResult": "dipfit.simulation",
     "analyze": "dipfit.analysis", "Analysis": "dipfit.analysis",
     "fit": "dipfit.fitting", "FitOptions": "dipfit.fitting", "FitResult": "dipfit.fitting",
-    "GainTable": "dipfit.fitting", "Bounds": "dipfit.fitting",
+    "GainTable": "dipfit.fitting", "Bounds": "dipfit.fitting", "Status": "dipfit.fitting", "Flag": "dipfit.fitting",
     "read_trial": "dipfit.io", "write_trial": "dipfit.io", "Trial": "dipfit.io",
     "read_c3d": "dipfit.io.c3d",
     "DipfitError": "dipfit.errors", "BodyError": "dipfit.errors", "DataError": "dipfit.errors",

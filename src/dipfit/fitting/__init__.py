@@ -10,14 +10,22 @@ frequency step by multiple shooting with Ipopt and returns a
   recursion;
 - [`dipfit.fitting.statistics`][dipfit.fitting.statistics]: covariance, flags, whiteness,
   information criteria;
+- [`dipfit.fitting.results`][dipfit.fitting.results]: [`FitOptions`][dipfit.fitting.results.FitOptions],
+  [`FitResult`][dipfit.fitting.results.FitResult], [`GainTable`][dipfit.fitting.results.GainTable], and
+  the fixed words they carry, [`Status`][dipfit.fitting.results.Status] and
+  [`Flag`][dipfit.fitting.results.Flag];
+- [`dipfit.fitting.solve`][dipfit.fitting.solve]: the solver session (the NLP set up once, its solves);
+- ``dipfit.fitting.assess``: standard errors, flags, the profile check and the agreement checks;
+- ``dipfit.fitting.starts``: which steps get further starts, and which;
 - [`dipfit.fitting.api`][dipfit.fitting.api]: [`fit`][dipfit.fitting.api.fit],
-  [`FitOptions`][dipfit.fitting.results.FitOptions], [`GainTable`][dipfit.fitting.results.GainTable].
+  [`fit_step`][dipfit.fitting.api.fit_step], [`fit_records`][dipfit.fitting.api.fit_records].
 """
 
 from dipfit._names import PASSIVE
 from dipfit.errors import FitError
 from dipfit.fitting.api import FitOptions, FitResult, GainTable, fit, fit_records, fit_step
 from dipfit.fitting.problem import Bounds, Record, ShareEvent, ShareSchedule, Step, estimate_schedule
+from dipfit.fitting.results import Flag, Status
 
 __all__ = [
     "PASSIVE",
@@ -25,10 +33,12 @@ __all__ = [
     "FitError",
     "FitOptions",
     "FitResult",
+    "Flag",
     "GainTable",
     "Record",
     "ShareEvent",
     "ShareSchedule",
+    "Status",
     "Step",
     "estimate_schedule",
     "fit",

@@ -57,7 +57,7 @@ from dipfit.fitting.assess import (  # noqa: F401  (AGREEMENT_SE, NOISELESS_SD_D
     _trial_criteria,
 )
 from dipfit.fitting.problem import Bounds, Record, ShareSchedule, Step, estimate_schedule
-from dipfit.fitting.results import IPOPT_STATUS, SUCCESS_STATUSES, FitOptions, FitResult, GainTable
+from dipfit.fitting.results import IPOPT_STATUS, SUCCESS_STATUSES, FitOptions, FitResult, GainTable, Status
 from dipfit.fitting.solve import (  # noqa: F401  (ATTEMPT_ITERATIONS, EVENT_TAIL: re-exported)
     ATTEMPT_ITERATIONS,
     EVENT_TAIL,
@@ -329,7 +329,7 @@ def _fit_trial(trial, *, steps, saturation: bool, strategy, mode: str, shared, b
 
     if not whole:
         return per_step_table()
-    mismatched = [r.frequency for r in results if r.status == "Rejected_Model_Mismatch"]
+    mismatched = [r.frequency for r in results if r.status == Status.REJECTED_MODEL_MISMATCH]
     if mismatched and mode == "auto":
         # The model misses the dynamics of these steps: one NLP over the whole record would carry
         # their misfit across the step boundaries into the steps it does explain (and, measured on

@@ -20,7 +20,7 @@ from dipfit._forking import fork_map
 from dipfit.controller import ClosedLoop, Gains
 from dipfit.fitting import nlp
 from dipfit.fitting.problem import Record, Step
-from dipfit.fitting.results import IPOPT_STATUS, SUCCESS_STATUSES, FitResult
+from dipfit.fitting.results import IPOPT_STATUS, SUCCESS_STATUSES, FitResult, Flag, Status
 from dipfit.fitting.solve import _Problem, _Solved, parameter_reference
 from dipfit.fitting.statistics import (
     MAX_RELATIVE_SE,
@@ -128,12 +128,12 @@ def _assess(problem: _Problem, solved: _Solved, seconds: float, starts: int, agr
             flags = {}
             for j, name in enumerate(names):
                 if at_bound[index[j]]:
-                    flags[name] = "at_bound"
+                    flags[name] = Flag.AT_BOUND
                 elif (undetermined[index[j]] or coupled[index[j]] or not np.isfinite(se[j])
                       or se[j] > MAX_RELATIVE_SE * abs(estimate[j])):
-                    flags[name] = "not_identifiable"
+                    flags[name] = Flag.NOT_IDENTIFIABLE
                 else:
-                    flags[name] = "ok"
+                    flags[name] = Flag.OK
             n_free = int(np.sum(~at_bound[np.unique(index)])) + nlp.NX  # own parameters and x0
             aic, bic = information_criteria(rss, error.size, n_free)
             status, message = solved.status, IPOPT_STATUS.get(solved.status, solved.status)
@@ -142,11 +142,11 @@ def _assess(problem: _Problem, solved: _Solved, seconds: float, starts: int, agr
             # The real cause first: a model that misses the data (poor fit, residuals not white)
             # before the step size its fitted gains would need.
             if success and explained < options.min_explained:
-                success, status = False, "Rejected_Poor_Fit"
+                success, status = False, Status.REJECTED_POOR_FIT
                 message = (f"rejected: the fitted model explains {100 * max(explained, 0):.0f} % of the angles' "
                            f"variance (at least {100 * options.min_explained:.0f} % needed)")
             elif success and not noiseless and not excess <= options.max_lowband_excess:
-                success, status = False, "Rejected_Model_Mismatch"
+                success, status = False, Status.REJECTED_MODEL_MISMATCH
                 message = (f"rejected: the residuals are not white: {excess:.1f} times the noise's power at the "
                            f"target's time scale (at most {options.max_lowband_excess:g}; Ljung-Box p = "
                            f"{whiteness:.2g}): the model misses part of the dynamics (the saturation or the strategy?)")
@@ -154,7 +154,7 @@ def _assess(problem: _Problem, solved: _Solved, seconds: float, starts: int, agr
             if unstable is not None:
                 # The fit's model is one RK4 step a sample: where it amplifies a decaying mode of
                 # the fitted loop, the gains describe the step's artefact, not the body.
-                success, status = False, "Rejected_Unstable_Step"
+                success, status = False, Status.REJECTED_UNSTABLE_STEP
                 message = (f"rejected: {unstable}; resample the trial to at least "
                            f"{np.ceil(1.2 / unstable.largest_step / 10) * 10:.0f} Hz (Trial.resampled)")
             elif success and noiseless:
@@ -166,7 +166,7 @@ def _assess(problem: _Problem, solved: _Solved, seconds: float, starts: int, agr
                 gains=Gains.from_vector(estimate[:8]) if success else None,
                 se=se if success else np.full(npar, np.nan),
                 correlation=correlation_of(cov_p) if success else np.full((npar, npar), np.nan),
-                flags=flags if success else dict.fromkeys(names, "failed"),
+                flags=flags if success else dict.fromkeys(names, Flag.FAILED),
                 rmse_deg=tuple(np.degrees(rmse)), cost=0.5 * rss / nlp.SIGMA_REF**2, iterations=solved.iterations,
                 seconds=seconds, time=step.time, measured=measured, fitted=fitted,
                 noise_sd=float(np.sqrt(sigma2)) if finite else np.nan, starts=starts, starts_agreeing=agreeing,
@@ -273,12 +273,12 @@ def _profile_outcome(loop: ClosedLoop, step: Step, result: FitResult, x0_free: b
     s = result.vector() / p_ref
     shared = set(result.extra.get("shared", ()))
     own = [j for j, name in enumerate(names)
-           if result.flags[name] != "at_bound" and name not in shared and np.isfinite(result.se[j])]
+           if result.flags[name] != Flag.AT_BOUND and name not in shared and np.isfinite(result.se[j])]
     n_x0 = nlp.NX if x0_free else 0
     jac = nlp.sensitivity(loop, record, inputs, nodes, s[None, :], tuple(p_ref))
     columns = list(range(n_x0)) + [nlp.NX + j for j in own]
     se = np.concatenate([np.full(n_x0, np.nan), result.se[own] / p_ref[own]])
-    probed = np.array([False] * n_x0 + [result.flags[names[j]] == "ok" for j in own])
+    probed = np.array([False] * n_x0 + [result.flags[names[j]] == Flag.OK for j in own])
 
     def residual_of(delta: np.ndarray) -> np.ndarray:
         runs = delta.shape[1]
@@ -299,7 +299,7 @@ def _profile_outcome(loop: ClosedLoop, step: Step, result: FitResult, x0_free: b
         if probed[c]:
             se_out[j] *= widening[c]
             if nonlinear[c] or not se_out[j] <= MAX_RELATIVE_SE * abs(estimate[j]):
-                flags[names[j]] = "not_identifiable"
+                flags[names[j]] = Flag.NOT_IDENTIFIABLE
     return {"se": se_out, "flags": flags,
             "extra": {**result.extra, "profile_widening": widening_out, "profile_ratio": ratio_out,
                       "quadratic_se": result.se.copy()}}
@@ -328,10 +328,10 @@ def _agreement_checked(result: FitResult) -> FitResult:
     with np.errstate(invalid="ignore"):
         z = np.abs(ours - theirs) / np.fmax(result.se, per_step.se)
     apart = [name for j, name in enumerate(result.names)
-             if result.flags[name] == "ok" and per_step.flags.get(name) == "ok" and not z[j] <= AGREEMENT_SE]
+             if result.flags[name] == Flag.OK and per_step.flags.get(name) == Flag.OK and not z[j] <= AGREEMENT_SE]
     if not apart:
         return replace(result, extra={**result.extra, "per_step_disagrees": []})
-    flags = {**result.flags, **dict.fromkeys(apart, "not_identifiable")}
+    flags = {**result.flags, **dict.fromkeys(apart, Flag.NOT_IDENTIFIABLE)}
     said = ", ".join(f"{name} {ours[result.names.index(name)]:.4g} against {theirs[result.names.index(name)]:.4g}"
                      for name in apart)
     return replace(result, flags=flags, message=f"{result.message}; the per-step fit of this step found another "

@@ -6,6 +6,7 @@ a step's [`FitResult`][dipfit.fitting.results.FitResult] and the trial's
 
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -17,20 +18,93 @@ from dipfit.errors import FitError
 from dipfit.fitting.problem import Bounds, ShareSchedule
 from dipfit.fitting.statistics import MAX_LOWBAND_EXCESS
 
-__all__ = ["IPOPT_STATUS", "SUCCESS_STATUSES", "FitOptions", "FitResult", "GainTable"]
+__all__ = ["IPOPT_STATUS", "SUCCESS_STATUSES", "FitOptions", "FitResult", "Flag", "GainTable", "Status"]
 
 
+class _Word(str, enum.Enum):
+    """A fixed word that is its own text: equal to, hashed, printed and written (CSV, JSON) as
+    its value, so ``Status.SOLVE_SUCCEEDED == "Solve_Succeeded"`` and files read back compare."""
+
+    __str__ = str.__str__
+    __format__ = str.__format__
+    __hash__ = str.__hash__
+
+
+class Status(_Word):
+    """A step's status (``FitResult.status``, the ``status`` column of gains.csv): Ipopt's
+    return status, or the verdict of the assessment that rejected a converged fit."""
+
+    SOLVE_SUCCEEDED = "Solve_Succeeded"
+    SOLVED_TO_ACCEPTABLE_LEVEL = "Solved_To_Acceptable_Level"
+    MAXIMUM_ITERATIONS_EXCEEDED = "Maximum_Iterations_Exceeded"
+    MAXIMUM_CPUTIME_EXCEEDED = "Maximum_CpuTime_Exceeded"
+    MAXIMUM_WALLTIME_EXCEEDED = "Maximum_WallTime_Exceeded"
+    RESTORATION_FAILED = "Restoration_Failed"
+    INFEASIBLE_PROBLEM_DETECTED = "Infeasible_Problem_Detected"
+    ERROR_IN_STEP_COMPUTATION = "Error_In_Step_Computation"
+    INVALID_NUMBER_DETECTED = "Invalid_Number_Detected"
+    SEARCH_DIRECTION_BECOMES_TOO_SMALL = "Search_Direction_Becomes_Too_Small"
+    DIVERGING_ITERATES = "Diverging_Iterates"
+    USER_REQUESTED_STOP = "User_Requested_Stop"
+    FEASIBLE_POINT_FOUND = "Feasible_Point_Found"
+    NOT_ENOUGH_DEGREES_OF_FREEDOM = "Not_Enough_Degrees_Of_Freedom"
+    INVALID_PROBLEM_DEFINITION = "Invalid_Problem_Definition"
+    INVALID_OPTION = "Invalid_Option"
+    UNRECOVERABLE_EXCEPTION = "Unrecoverable_Exception"
+    NONIPOPT_EXCEPTION_THROWN = "NonIpopt_Exception_Thrown"
+    INSUFFICIENT_MEMORY = "Insufficient_Memory"
+    INTERNAL_ERROR = "Internal_Error"
+    REJECTED_POOR_FIT = "Rejected_Poor_Fit"
+    """Converged, but the model explains less than ``FitOptions.min_explained`` of the variance."""
+    REJECTED_MODEL_MISMATCH = "Rejected_Model_Mismatch"
+    """Converged, but the residuals are not white (``FitOptions.max_lowband_excess``)."""
+    REJECTED_UNSTABLE_STEP = "Rejected_Unstable_Step"
+    """Converged, but one RK4 step a sample amplifies a decaying mode of the fitted loop."""
+
+    @classmethod
+    def of(cls, text: str) -> Status | str:
+        """The status named ``text`` (Ipopt's ``return_status``).
+
+        Parameters
+        ----------
+        text : str
+            A status's text.
+
+        Returns
+        -------
+        Status or str
+            The member, or ``text`` itself for a status this version does not know (a newer
+            Ipopt's), so that nothing an Ipopt says is lost.
+        """
+        try:
+            return cls(text)
+        except ValueError:
+            return text
+
+
+class Flag(_Word):
+    """A parameter's flag (``FitResult.flags``, the ``<name>_flag`` columns of gains.csv)."""
+
+    OK = "ok"
+    AT_BOUND = "at_bound"
+    NOT_IDENTIFIABLE = "not_identifiable"
+    FAILED = "failed"
+    """The step failed: no estimate to flag."""
+
+
+#: Ipopt's return statuses as a reader is told them.
 IPOPT_STATUS = {
-    "Solve_Succeeded": "converged",
-    "Solved_To_Acceptable_Level": "converged to the acceptable tolerance",
-    "Maximum_Iterations_Exceeded": "stopped at the iteration limit without converging",
-    "Restoration_Failed": "failed: Ipopt's restoration phase could not find a feasible point",
-    "Infeasible_Problem_Detected": "failed: the continuity constraints could not be met",
-    "Error_In_Step_Computation": "failed: numerical trouble in the step computation",
-    "Invalid_Number_Detected": "failed: the model produced NaN or Inf (the body fell?)",
-    "Maximum_CpuTime_Exceeded": "stopped at the time limit",
+    Status.SOLVE_SUCCEEDED: "converged",
+    Status.SOLVED_TO_ACCEPTABLE_LEVEL: "converged to the acceptable tolerance",
+    Status.MAXIMUM_ITERATIONS_EXCEEDED: "stopped at the iteration limit without converging",
+    Status.RESTORATION_FAILED: "failed: Ipopt's restoration phase could not find a feasible point",
+    Status.INFEASIBLE_PROBLEM_DETECTED: "failed: the continuity constraints could not be met",
+    Status.ERROR_IN_STEP_COMPUTATION: "failed: numerical trouble in the step computation",
+    Status.INVALID_NUMBER_DETECTED: "failed: the model produced NaN or Inf (the body fell?)",
+    Status.MAXIMUM_CPUTIME_EXCEEDED: "stopped at the time limit",
 }
-SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+#: The statuses of a converged solve.
+SUCCESS_STATUSES = (Status.SOLVE_SUCCEEDED, Status.SOLVED_TO_ACCEPTABLE_LEVEL)
 
 
 @dataclass(frozen=True)
@@ -126,9 +200,9 @@ class FitResult:
 
     frequency: float
     success: bool
-    status: str
+    status: Status | str
     """Ipopt's return status, or Rejected_Poor_Fit / Rejected_Model_Mismatch /
-    Rejected_Unstable_Step."""
+    Rejected_Unstable_Step ([`Status`][dipfit.fitting.results.Status]; equal to its text)."""
     message: str
     gains: Gains | None
     se: np.ndarray
@@ -140,7 +214,8 @@ class FitResult:
     """Correlation matrix of the parameters (``names`` x ``names``), within [-1, 1] (NaN where
     undefined)."""
     flags: dict
-    """Per parameter: "ok", "at_bound", "not_identifiable" (or "failed")."""
+    """Per parameter: "ok", "at_bound", "not_identifiable" (or "failed"), as
+    [`Flag`][dipfit.fitting.results.Flag]s (equal to their text)."""
     rmse_deg: tuple[float, float]
     cost: float
     """The NLP's scaled cost of the step, 1/2 sum((q - y) / 1e-3 rad)^2."""
@@ -207,19 +282,19 @@ class FitResult:
         row.update({"rmse_ankle_deg": self.rmse_deg[0], "rmse_hip_deg": self.rmse_deg[1], "cost": self.cost,
                     "status": self.status, "iterations": self.iterations, "seconds": self.seconds,
                     "success": self.success, "message": self.message})
-        row.update({f"{n}_flag": self.flags.get(n, "failed") if ok else "failed" for n in GAIN_NAMES})
+        row.update({f"{n}_flag": self.flags.get(n, Flag.FAILED) if ok else Flag.FAILED for n in GAIN_NAMES})
         row.update({"starts": self.starts, "starts_agreeing": self.starts_agreeing, "aic": self.aic,
                     "bic": self.bic, "whiteness_p": self.whiteness_p, "lowband_excess": self.lowband_excess,
                     "noise_sd_deg": float(np.degrees(self.noise_sd)),
                     "share_mean": float(np.mean(self.share)) if self.share is not None else np.nan})
         for j, name in enumerate(self.names[8:], start=8):
             row.update({name: values[j], f"{name}_se": se[j],
-                        f"{name}_flag": self.flags.get(name, "failed") if ok else "failed"})
+                        f"{name}_flag": self.flags.get(name, Flag.FAILED) if ok else Flag.FAILED})
         return row
 
     def __repr__(self) -> str:
         state = "ok" if self.success else f"FAILED ({self.status})"
-        flagged = [n for n, f in self.flags.items() if f != "ok"] if self.success else []
+        flagged = [n for n, f in self.flags.items() if f != Flag.OK] if self.success else []
         return (f"FitResult({self.frequency:.2f} Hz, {state}, rmse {self.rmse_deg[0]:.3f}/{self.rmse_deg[1]:.3f} deg"
                 + (f", flagged {flagged}" if flagged else "") + ")")
 

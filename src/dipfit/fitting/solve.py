@@ -19,7 +19,7 @@ from dipfit.controller import ClosedLoop, Gains
 from dipfit.errors import FitError
 from dipfit.fitting import nlp
 from dipfit.fitting.problem import Bounds, Record, ShareSchedule
-from dipfit.fitting.results import SUCCESS_STATUSES, FitOptions
+from dipfit.fitting.results import SUCCESS_STATUSES, FitOptions, Status
 from dipfit.progress import Progress
 
 __all__ = ["parameter_bounds", "parameter_reference"]
@@ -173,7 +173,7 @@ class _Problem:
             stats = solver.stats()
             iterations += int(stats["iter_count"])
             w = np.clip(np.array(solution["x"]).ravel(), self.lbw, self.ubw)  # Ipopt may overstep relaxed bounds
-            best = _Solved(stats["return_status"], float(solution["f"]), w, iterations, start)
+            best = _Solved(Status.of(stats["return_status"]), float(solution["f"]), w, iterations, start)
             if best.status in SUCCESS_STATUSES or not np.all(np.isfinite(w)):
                 break
         return best

@@ -13,7 +13,7 @@ import numpy as np
 from dipfit.controller import GAIN_NAMES, ClosedLoop
 from dipfit.fitting.assess import _agreeing, _assess
 from dipfit.fitting.problem import Bounds, Record, Step
-from dipfit.fitting.results import SUCCESS_STATUSES, FitOptions, FitResult
+from dipfit.fitting.results import SUCCESS_STATUSES, FitOptions, FitResult, Flag, Status
 from dipfit.fitting.solve import _Problem, parameter_bounds
 from dipfit.progress import Progress
 
@@ -40,9 +40,9 @@ def _needs_starts(result: FitResult, neighbours: list[FitResult]) -> bool:
     converged neighbours by more than four standard errors in two or more parameters (the eight
     gains: a passive model's fitted fields, shared in the whole trial, may rest on a bound).
     A step whose discretisation is unstable does not: the sampling rate, not the start, is wrong."""
-    if result.status == "Rejected_Unstable_Step":
+    if result.status == Status.REJECTED_UNSTABLE_STEP:
         return False
-    if not result.success or "at_bound" in [result.flags[n] for n in GAIN_NAMES]:
+    if not result.success or Flag.AT_BOUND in [result.flags[n] for n in GAIN_NAMES]:
         return True
     good = [n for n in neighbours if n is not None and n.success]
     if len(good) < 1:

@@ -196,7 +196,7 @@ def fit_candidate(trial_path: str, candidate: str, saturation: bool = False, ste
         (Ipopt converged), ``seconds``,
         ``mode``.
     """
-    from dipfit.fitting import FitOptions, fit
+    from dipfit.fitting import FitOptions, Flag, fit
     from dipfit.fitting.statistics import MAX_LOWBAND_EXCESS
 
     _, passive, shared = CANDIDATES[candidate]
@@ -221,7 +221,7 @@ def fit_candidate(trial_path: str, candidate: str, saturation: bool = False, ste
         values = r.vector()
         for j, name in enumerate(r.names):
             row[name], row[f"{name}_se"] = values[j], r.se[j]
-            row[f"{name}_flag"] = r.flags.get(name, "failed")
+            row[f"{name}_flag"] = r.flags.get(name, Flag.FAILED)
         for a, b in PAIRS:
             row[f"corr_{a}_{b}"] = r.correlation[r.names.index(a), r.names.index(b)] if r.success else np.nan
         rows.append(row)
