@@ -308,12 +308,12 @@ def _fit_summary(table) -> dict:
     if schedule is not None:
         event_se: dict = {}
         for result in table.results:  # per step, the events its own NLP timed; the best-determined
-            for k, se in result.extra.get("event_se_s", {}).items():
+            for k, se in result.event_se_s.items():
                 event_se[k] = min(se, event_se.get(k, math.inf))
         for k, event in enumerate(schedule.events):
             events.append({"kind": event.kind, "time_s": float(event.time), "window_s": list(map(float, event.window)),
                            "se_s": number(event_se.get(k))})
-    shared = list(table.results[0].extra.get("shared", ())) if table.results else []
+    shared = list(table.results[0].shared) if table.results else []
     return {"mode": table.mode, "passive": table.passive, "shared": shared, "steps": len(table.results),
             "steps_fitted": sum(r.success for r in table.results),
             "aic": number(table.aic), "bic": number(table.bic), "seconds": round(float(table.seconds), 2),

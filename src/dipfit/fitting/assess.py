@@ -179,6 +179,7 @@ def _assess(problem: _Problem, solved: _Solved, seconds: float, starts: int, agr
                        "schedule": schedule, "event_se_s": event_se, "event_at_window_edge": event_edge,
                        "se_bound_released": [names[j] for j in range(npar) if released[j]]},
                 names=names, passive=dict(zip(names[8:], estimate[8:].tolist(), strict=True)) if success else {},
+                shared=tuple(names[j] for j in problem.shared), event_se_s=event_se,
             ))
     return results
 
@@ -271,7 +272,7 @@ def _profile_outcome(loop: ClosedLoop, step: Step, result: FitResult, x0_free: b
     inputs = record.stage_inputs(schedule)
     nodes = result.extra["nodes"]
     s = result.vector() / p_ref
-    shared = set(result.extra.get("shared", ()))
+    shared = set(result.shared)
     own = [j for j, name in enumerate(names)
            if result.flags[name] != Flag.AT_BOUND and name not in shared and np.isfinite(result.se[j])]
     n_x0 = nlp.NX if x0_free else 0

@@ -245,6 +245,12 @@ class FitResult:
     passive: dict = field(default_factory=dict)
     """A nonlinear passive model's fitted fields and their estimates [their units] (empty for the
     linear and Riener-Edrich models, whose passive parameters are the Gains')."""
+    shared: tuple = ()
+    """The parameters (of ``names``) common to all steps of the fit (a whole trial's ``shared``
+    and a nonlinear passive model's fitted fields); also ``extra["shared"]``."""
+    event_se_s: dict = field(default_factory=dict)
+    """Standard error [s] of each take-over mode change this step's NLP timed, by the event's
+    index in the schedule (empty without timed events); also ``extra["event_se_s"]``."""
 
     def vector(self) -> np.ndarray:
         """All estimated parameters in the order of ``names`` [SI] (NaN for a failed step).

@@ -226,7 +226,7 @@ def fit_candidate(trial_path: str, candidate: str, saturation: bool = False, ste
             row[f"corr_{a}_{b}"] = r.correlation[r.names.index(a), r.names.index(b)] if r.success else np.nan
         rows.append(row)
     names = table.results[0].names
-    n_shared = len(table.results[0].extra.get("shared", ()))
+    n_shared = len(table.results[0].shared)
     steps = len(table.results)
     if table.mode == "whole-trial":
         k = n_shared + (len(names) - n_shared) * steps + 4
