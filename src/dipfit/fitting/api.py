@@ -61,11 +61,11 @@ from dipfit.fitting.results import IPOPT_STATUS, SUCCESS_STATUSES, FitOptions, F
 from dipfit.fitting.solve import (  # noqa: F401  (ATTEMPT_ITERATIONS, EVENT_TAIL: re-exported)
     ATTEMPT_ITERATIONS,
     EVENT_TAIL,
+    Problem,
+    Solved,
     _full_start,
-    _Problem,
     _shared_index,
     _solve_from,
-    _Solved,
     parameter_bounds,
     parameter_reference,
 )
@@ -75,6 +75,9 @@ from dipfit.limits import require_fit_memory
 from dipfit.model import DIP
 from dipfit.progress import Progress, watched
 
+#: The solver session's old private names (tests and benchmarks import them from here).
+_Problem, _Solved = Problem, Solved
+
 __all__ = ["FitOptions", "FitResult", "GainTable", "fit", "fit_records", "fit_step", "parameter_bounds",
            "parameter_reference"]
 
@@ -82,7 +85,7 @@ __all__ = ["FitOptions", "FitResult", "GainTable", "fit", "fit_records", "fit_st
 def fit_records(loop: ClosedLoop, records: list[Record], *, schedule: ShareSchedule | None = None,
                 shared=(), bounds: Bounds | None = None, options: FitOptions | None = None,
                 starts: list[np.ndarray] | None = None, nodes=None, timed_events: bool = True,
-                progress: Progress | None = None) -> tuple[list[FitResult], _Problem, _Solved]:
+                progress: Progress | None = None) -> tuple[list[FitResult], Problem, Solved]:
     """Fit ``records`` in one NLP (the building block of [`fit`][dipfit.fitting.api.fit]).
 
     Parameters
@@ -113,9 +116,9 @@ def fit_records(loop: ClosedLoop, records: list[Record], *, schedule: ShareSched
     -------
     results : list of FitResult
         A result per step, records in order.
-    problem : _Problem
+    problem : Problem
         The NLP as set up (layout, inputs, solvers).
-    solved : _Solved
+    solved : Solved
         The best solve: Ipopt's status, the cost, the solution vector, the iterations.
 
     Raises
@@ -134,7 +137,7 @@ def fit_records(loop: ClosedLoop, records: list[Record], *, schedule: ShareSched
     shared_index = _shared_index(loop, shared)
     p_ref = parameter_reference(loop)
     start_time = time.perf_counter()
-    problem = _Problem(loop, records, schedule, shared_index, bounds, options, p_ref, timed_events)
+    problem = Problem(loop, records, schedule, shared_index, bounds, options, p_ref, timed_events)
     problem.progress = progress
     n_steps = problem.n_steps
     starts = [np.tile(p_ref, (n_steps, 1))] if starts is None else starts
@@ -304,7 +307,7 @@ def _fit_trial(trial, *, steps, saturation: bool, strategy, mode: str, shared, b
             results, schedule = _step_chain(loop, step_list, schedule, bounds, options, progress, 0, len(step_list))
         else:
             if whole:
-                prebuilt = _Problem(loop, [Record.of_steps(step_list)], None, _shared_index(loop, shared), bounds,
+                prebuilt = Problem(loop, [Record.of_steps(step_list)], None, _shared_index(loop, shared), bounds,
                                     options, parameter_reference(loop))
                 prebuilt.solver(options.damping[0], prebuilt.attempt_limits()[0])
             results, _ = _step_chain(loop, step_list[:split], None, bounds, options, progress, 0, len(step_list))
@@ -369,7 +372,7 @@ def _fit_trial(trial, *, steps, saturation: bool, strategy, mode: str, shared, b
     return _whole_table(loop, record, whole_results, problem, schedule, bounds, notes, started)
 
 
-def _whole_table(loop: ClosedLoop, record: Record, results: list[FitResult], problem: _Problem,
+def _whole_table(loop: ClosedLoop, record: Record, results: list[FitResult], problem: Problem,
                  schedule: ShareSchedule | None, bounds: Bounds, notes: list, started: float) -> GainTable:
     """The whole trial's table: its AIC and BIC, its steps profile-checked (the first with its
     initial state free)."""

@@ -21,7 +21,7 @@ from dipfit.controller import ClosedLoop, Gains
 from dipfit.fitting import nlp
 from dipfit.fitting.problem import Record, Step
 from dipfit.fitting.results import IPOPT_STATUS, SUCCESS_STATUSES, FitResult, Flag, Status
-from dipfit.fitting.solve import _Problem, _Solved, parameter_reference
+from dipfit.fitting.solve import Problem, Solved, parameter_reference
 from dipfit.fitting.statistics import (
     MAX_RELATIVE_SE,
     bound_coupling,
@@ -43,7 +43,7 @@ __all__: list[str] = []
 NOISELESS_SD_DEG = 0.005
 
 
-def _assess(problem: _Problem, solved: _Solved, seconds: float, starts: int, agreeing: int) -> list[FitResult]:
+def _assess(problem: Problem, solved: Solved, seconds: float, starts: int, agreeing: int) -> list[FitResult]:
     """FitResults of a solve: standard errors, flags, whiteness and information criteria per step."""
     lay, p_ref, options = problem.layout, problem.p_ref, problem.options
     names, npar = problem.loop.parameter_names, len(p_ref)
@@ -184,7 +184,7 @@ def _assess(problem: _Problem, solved: _Solved, seconds: float, starts: int, agr
     return results
 
 
-def _unstable_discretisation(problem: _Problem, b: int, nodes: np.ndarray, sel: np.ndarray, estimate: np.ndarray):
+def _unstable_discretisation(problem: Problem, b: int, nodes: np.ndarray, sel: np.ndarray, estimate: np.ndarray):
     """[`stiff_mode`][dipfit.simulation.stiff_mode] of the fitted loop along a step's fitted nodes
     (every STIFFNESS_STRIDE_S), with the NLP's step: one RK4 step of the record's interval."""
     from dipfit.simulation import STIFFNESS_STRIDE_S, stiff_mode

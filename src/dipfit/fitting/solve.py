@@ -22,7 +22,7 @@ from dipfit.fitting.problem import Bounds, Record, ShareSchedule
 from dipfit.fitting.results import SUCCESS_STATUSES, FitOptions, Status
 from dipfit.progress import Progress
 
-__all__ = ["parameter_bounds", "parameter_reference"]
+__all__ = ["Problem", "Solved", "parameter_bounds", "parameter_reference"]
 
 
 #: Ipopt iterations of each attempt of FitOptions.damping but the last: a step whose Gauss-Newton
@@ -70,16 +70,48 @@ class _reporting:
 
 # -- the solves -------------------------------------------------------------------------------
 @dataclass
-class _Solved:
-    status: str
+class Solved:
+    """One solve of a [`Problem`][dipfit.fitting.solve.Problem]: where Ipopt stopped."""
+
+    status: Status | str
+    """Ipopt's return status (a [`Status`][dipfit.fitting.results.Status] where known)."""
     cost: float
+    """The NLP's scaled cost at ``w``."""
     w: np.ndarray
+    """The solution vector (the problem's ``layout``: scaled parameters, event times, nodes)."""
     iterations: int
+    """Ipopt iterations over all attempts of FitOptions.damping."""
     start: int
+    """Which of the starts it came from."""
 
 
-class _Problem:
-    """Records, their inputs and the solver, set up once per set of records."""
+class Problem:
+    """Records, their inputs and the solver, set up once per set of records (the solver session).
+
+    Parameters
+    ----------
+    loop : ClosedLoop
+        A loop with ``memory="input"``.
+    records : list of Record
+        One NLP block each, sampled at one rate.
+    schedule : ShareSchedule or None
+        The take-over share.
+    shared : tuple of int
+        Indices (in ``loop.parameter_names``) of the parameters common to all steps.
+    bounds : Bounds
+        The gains' bounds.
+    options : FitOptions
+        Solver settings.
+    p_ref : numpy.ndarray
+        The parameters' scales [SI] ([`parameter_reference`][dipfit.fitting.solve.parameter_reference]).
+    timed_events : bool
+        Estimate the times of the schedule's mode changes within their windows.
+
+    Raises
+    ------
+    FitError
+        If the records are sampled at different rates.
+    """
 
     def __init__(self, loop: ClosedLoop, records: list[Record], schedule: ShareSchedule | None, shared: tuple,
                  bounds: Bounds, options: FitOptions, p_ref: np.ndarray, timed_events: bool = True) -> None:
@@ -110,11 +142,32 @@ class _Problem:
         self.lower, self.upper = lower, upper
 
     def set_schedule(self, schedule: ShareSchedule | None) -> None:
+        """Take ``schedule``: the records' stage inputs and the NLP's data follow it.
+
+        Parameters
+        ----------
+        schedule : ShareSchedule or None
+            The take-over share.
+        """
         self.schedule = schedule
         self.inputs = [r.stage_inputs(schedule) for r in self.records]
         self.data = np.concatenate([nlp.record_data(r, u) for r, u in zip(self.records, self.inputs, strict=True)])
 
     def initial_w(self, s_per_step: np.ndarray, nodes: list[np.ndarray] | None = None) -> np.ndarray:
+        """The NLP's starting vector.
+
+        Parameters
+        ----------
+        s_per_step : numpy.ndarray
+            Scaled parameters per step, (n_steps, n_params) (shared ones: their mean).
+        nodes : list of numpy.ndarray (4, n) or None, optional
+            Node seeds per record (default from the data).
+
+        Returns
+        -------
+        numpy.ndarray
+            Shape (layout.size,), within the bounds.
+        """
         w = np.zeros(self.layout.size)
         for k in range(self.n_steps):  # shared entries: the mean over steps
             w[self.layout.params[k]] = np.clip(s_per_step[k], self.lower, self.upper)
@@ -129,7 +182,18 @@ class _Problem:
         return w
 
     def schedule_of(self, w: np.ndarray) -> ShareSchedule | None:
-        """The schedule with the event times of a solution."""
+        """The schedule with the event times of a solution.
+
+        Parameters
+        ----------
+        w : numpy.ndarray
+            A solution vector.
+
+        Returns
+        -------
+        ShareSchedule or None
+            The problem's schedule with the timed events moved to ``w``'s times.
+        """
         schedule = self.schedule
         for spec, e, index in zip(self.events, self.event_index, self.layout.events, strict=True):
             start = self.records[spec.record].time[0] + spec.start
@@ -139,14 +203,33 @@ class _Problem:
     def attempt_limits(self) -> tuple[int, ...]:
         """Ipopt's iteration limit for each attempt of FitOptions.damping: ATTEMPT_ITERATIONS
         (at most FitOptions.max_iter) for all but the last, which has max_iter; an ``ipopt``
-        max_iter of the options is every attempt's."""
+        max_iter of the options is every attempt's.
+
+        Returns
+        -------
+        tuple of int
+            One limit per damping of FitOptions.damping.
+        """
         given = dict(self.options.ipopt).get("max_iter")
         last = int(given if given is not None else self.options.max_iter)
         early = last if given is not None else min(last, ATTEMPT_ITERATIONS)
         return tuple([early] * (len(self.options.damping) - 1) + [last])
 
-    def solver(self, damping: float, max_iter: int | None = None):
-        """The Ipopt solver with this Levenberg-Marquardt damping and iteration limit (built once)."""
+    def solver(self, damping: float, max_iter: int | None = None) -> object:
+        """The Ipopt solver with this Levenberg-Marquardt damping and iteration limit (built once).
+
+        Parameters
+        ----------
+        damping : float
+            Levenberg-Marquardt damping (units of the scaled cost).
+        max_iter : int, optional
+            Ipopt's iteration limit (default the options').
+
+        Returns
+        -------
+        casadi.Function
+            The ``nlpsol`` solver.
+        """
         key = (damping, max_iter)
         if key not in self._solvers:
             options = dict(self.options.ipopt_options())
@@ -157,10 +240,25 @@ class _Problem:
                                             damping)
         return self._solvers[key]
 
-    def solve(self, w0: np.ndarray, start: int = 0, progress: Progress | None = None) -> _Solved:
+    def solve(self, w0: np.ndarray, start: int = 0, progress: Progress | None = None) -> Solved:
         """Solve from w0 with the first damping of FitOptions.damping; where that does not converge,
         go on from where it stopped with the next, larger one (Levenberg-Marquardt's remedy).
-        ``progress`` (or the problem's own) hears of the iterations every few seconds."""
+        ``progress`` (or the problem's own) hears of the iterations every few seconds.
+
+        Parameters
+        ----------
+        w0 : numpy.ndarray
+            The starting vector ([`initial_w`][dipfit.fitting.solve.Problem.initial_w]).
+        start : int
+            The start's number, kept in the result.
+        progress : Progress, optional
+            Where the iterations are reported.
+
+        Returns
+        -------
+        Solved
+            The last attempt's solve.
+        """
         iterations, best, w = 0, None, w0
         progress = progress or self.progress
         limits = self.attempt_limits()
@@ -173,16 +271,41 @@ class _Problem:
             stats = solver.stats()
             iterations += int(stats["iter_count"])
             w = np.clip(np.array(solution["x"]).ravel(), self.lbw, self.ubw)  # Ipopt may overstep relaxed bounds
-            best = _Solved(Status.of(stats["return_status"]), float(solution["f"]), w, iterations, start)
+            best = Solved(Status.of(stats["return_status"]), float(solution["f"]), w, iterations, start)
             if best.status in SUCCESS_STATUSES or not np.all(np.isfinite(w)):
                 break
         return best
 
     def params_of(self, w: np.ndarray) -> np.ndarray:
-        """(n_steps, n_params) scaled parameters of a solution."""
+        """The scaled parameters of a solution.
+
+        Parameters
+        ----------
+        w : numpy.ndarray
+            A solution vector.
+
+        Returns
+        -------
+        numpy.ndarray
+            Shape (n_steps, n_params).
+        """
         return w[self.layout.params]
 
     def nodes_of(self, w: np.ndarray, b: int) -> np.ndarray:
+        """Record ``b``'s node states of a solution.
+
+        Parameters
+        ----------
+        w : numpy.ndarray
+            A solution vector.
+        b : int
+            The record's index.
+
+        Returns
+        -------
+        numpy.ndarray
+            Shape (4, n): angles [rad] and angular velocities [rad/s] at each sample.
+        """
         return w[self.layout.node_slice(b)].reshape(nlp.NX, self.records[b].n, order="F")
 
 
@@ -218,7 +341,7 @@ def _event_specs(records: list[Record], schedule: ShareSchedule | None, dt: floa
     return tuple(specs), tuple(indices)
 
 
-def _solve_from(problem: _Problem, starts: list[np.ndarray], nodes=None, progress=None) -> tuple[_Solved, list]:
+def _solve_from(problem: Problem, starts: list[np.ndarray], nodes=None, progress=None) -> tuple[Solved, list]:
     """Solve from each start (scaled parameters per step, (n_steps, n_params)); the lowest converged
     cost wins. Returns (best, the converged parameter vectors)."""
     best, converged = None, []

@@ -14,7 +14,7 @@ from dipfit.controller import GAIN_NAMES, ClosedLoop
 from dipfit.fitting.assess import _agreeing, _assess
 from dipfit.fitting.problem import Bounds, Record, Step
 from dipfit.fitting.results import SUCCESS_STATUSES, FitOptions, FitResult, Flag, Status
-from dipfit.fitting.solve import _Problem, parameter_bounds
+from dipfit.fitting.solve import Problem, parameter_bounds
 from dipfit.progress import Progress
 
 __all__: list[str] = []
@@ -70,7 +70,7 @@ def _refit_step(loop: ClosedLoop, step: Step, schedule, bounds: Bounds, options:
     stops as soon as another start reaches the best solution again (within one standard error).
     ``progress`` hears of each start (as a note) and of each solve's iterations."""
     started = time.perf_counter()
-    problem = _Problem(loop, [Record.of_step(step, schedule)], schedule, (), bounds, options, p_ref)
+    problem = Problem(loop, [Record.of_step(step, schedule)], schedule, (), bounds, options, p_ref)
     best, agreeing, tried, iterations = current, 1 if current.success else 0, 0, current.iterations
     for number, start in enumerate(candidates, start=1):
         if progress is not None:
