@@ -266,8 +266,9 @@ class FitResult:
         return np.concatenate([self.gains.to_vector(), [self.passive[n] for n in self.names[8:]]])
 
     def to_row(self) -> dict:
-        """One row of ``gains.csv``: the contracted columns, then success, message, the flags,
-        starts, starts_agreeing, AIC, BIC, the whiteness p-value, the noise and the share.
+        """One row of ``gains.csv``: the parameters, their standard errors and the solver's
+        columns, then success, message, the flags, starts, starts_agreeing, AIC, BIC, the
+        whiteness p-value, the noise and the share.
 
         Returns
         -------
