@@ -36,6 +36,8 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from dipfit.io._atomic import commit
+
 __all__ = ["cache_dir", "cache_info", "clear_cache", "compiled", "compiled_all", "evaluate", "mapped", "rollout"]
 
 _warned = False
@@ -139,7 +141,7 @@ def _build(funs: list[ca.Function], name: str, extra_source: str, flags: tuple, 
         try:
             subprocess.run([*compiler, *flags, "-shared", "-fPIC", str(source), "-o", str(partial)],
                            check=True, capture_output=True, text=True)
-            partial.replace(library)
+            commit([(partial, library)])  # fsynced, then renamed into place
         except (OSError, subprocess.CalledProcessError) as exc:
             partial.unlink(missing_ok=True)
             detail = (getattr(exc, "stderr", "") or str(exc)).strip()[:200]

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import uuid
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +27,7 @@ import pandas as pd
 
 from dipfit.anthropometrics import Body
 from dipfit.errors import DataError
+from dipfit.io._atomic import commit, temporary_beside
 from dipfit.io.c3d import LabRecording, read_c3d
 from dipfit.io.files import read_json, subject_from
 from dipfit.io.opensim import read_mot, read_trc
@@ -245,7 +245,7 @@ def import_trial(source: str | Path, out: str | Path, *, subject, target: str | 
     description = "; ".join(how + notes)
 
     _check_replaceable(out)
-    staging = out.with_name(f".{out.stem}.importing-{uuid.uuid4().hex[:8]}.csv")
+    staging = temporary_beside(out, suffix=".importing.csv")  # a trial of its own: CSV and sidecar
     made = [p for p in (out.parent, *out.parent.parents) if not p.exists()]  # folders this import creates
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
@@ -256,8 +256,7 @@ def import_trial(source: str | Path, out: str | Path, *, subject, target: str | 
             message = str(exc).replace(str(staging.with_suffix(".json")), str(out.with_suffix(".json")))
             message = message.replace(str(staging), str(out))
             raise DataError(f"{source}: the imported trial would not be usable: {message}") from None
-        os.replace(staging.with_suffix(".json"), out.with_suffix(".json"))
-        os.replace(staging, out)
+        commit([(staging.with_suffix(".json"), out.with_suffix(".json")), (staging, out)])
     except OSError as exc:
         raise DataError(f"{out}: cannot write the trial ({exc.strerror}); choose another --out") from None
     finally:

@@ -45,6 +45,7 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path, PurePosixPath
 
 from dipfit.errors import OutputError
+from dipfit.io._atomic import copy_into_place, write_atomic
 
 __all__ = ["LOCK_NAME", "MANIFEST_NAME", "STAGING_PREFIX", "OutputFolder", "output_folder", "read_manifest"]
 
@@ -121,30 +122,9 @@ def read_manifest(folder: str | Path) -> dict:
 
 
 def _write_json_atomic(path: Path, data: dict) -> None:
-    """Write ``data`` to ``path`` whole or not at all: a temporary file, fsync, rename, fsync
-    of the folder."""
-    text = json.dumps(data, indent=1, sort_keys=True) + "\n"
-    fd, temporary = tempfile.mkstemp(prefix=f"{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            handle.write(text)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(temporary, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(temporary)
-        raise
-    _fsync_folder(path.parent)
-
-
-def _fsync_folder(folder: Path) -> None:
-    with contextlib.suppress(OSError, AttributeError):
-        fd = os.open(folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
+    """Write ``data`` to ``path`` whole or not at all (``dipfit.io._atomic``; readable by its owner
+    only, as the manifest always was)."""
+    write_atomic(path, json.dumps(data, indent=1, sort_keys=True) + "\n", mode=0o600)
 
 
 # -- the lock ----------------------------------------------------------------------------------
@@ -283,24 +263,8 @@ def _walk(folder: Path) -> list[str]:
     return sorted(files)
 
 
-def _place(source: Path, target: Path) -> None:
-    """Rename ``source`` onto ``target``; across a mount point inside the folder, copy beside the
-    target first and rename that, so the target is never half-written."""
-    try:
-        os.replace(source, target)
-    except OSError as exc:
-        if exc.errno != errno.EXDEV:
-            raise
-        fd, temporary = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-        os.close(fd)
-        try:
-            shutil.copyfile(source, temporary)
-            os.replace(temporary, target)
-        except BaseException:
-            with contextlib.suppress(OSError):
-                os.unlink(temporary)
-            raise
-        source.unlink()
+#: How a staged file goes into place (a module name of its own so that tests can interrupt a move).
+_place = copy_into_place
 
 
 class OutputFolder:

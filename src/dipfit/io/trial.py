@@ -7,9 +7,7 @@ from __future__ import annotations
 
 import io
 import json
-import os
 import re
-import uuid
 import warnings
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -20,6 +18,7 @@ import pandas as pd
 from dipfit._files import decode_text, did_you_mean, read_bytes
 from dipfit.anthropometrics import Body
 from dipfit.errors import DataError, DataWarning, UsageError
+from dipfit.io._atomic import staged
 from dipfit.io.files import SIDECAR_KEYS, read_json, subject_from, write_table
 
 __all__ = ["Trial", "detect_steps", "read_trial", "target_frequency", "write_trial"]
@@ -884,16 +883,9 @@ def write_trial(path: str | Path, data: pd.DataFrame, *, subject: dict, sampling
     if body is not None:
         meta["body"] = body.to_dict()
     # Whole or not at all: both files are written beside their places under temporary names,
-    # then renamed, so that an interrupted or failed write leaves a trial already there as it was.
-    tag = uuid.uuid4().hex[:8]
-    staged_csv = path.with_name(f".{path.name}.{tag}.tmp")
-    staged_json = path.with_name(f".{path.with_suffix('.json').name}.{tag}.tmp")
-    try:
+    # then renamed (the sidecar first), so that an interrupted or failed write leaves a trial
+    # already there as it was.
+    with staged(path.with_suffix(".json"), path) as (staged_json, staged_csv):
         write_table(data[columns], staged_csv, exact=("time_s",))  # times that read back exactly
         staged_json.write_text(json.dumps(meta, indent=2) + "\n")
-        os.replace(staged_json, path.with_suffix(".json"))
-        os.replace(staged_csv, path)
-    finally:
-        for leftover in (staged_csv, staged_json):
-            leftover.unlink(missing_ok=True)
     return path

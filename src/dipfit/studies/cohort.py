@@ -13,7 +13,6 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
-import os
 import socket
 import time
 from collections.abc import Callable
@@ -28,6 +27,7 @@ from dipfit._files import read_bytes
 from dipfit.anthropometrics import Body
 from dipfit.controller import ClosedLoop, Gains
 from dipfit.errors import CommandError, DataError, DipfitError, SchedulerError
+from dipfit.io._atomic import staged_folder, write_atomic
 from dipfit.io.files import write_table
 from dipfit.model import DIP
 from dipfit.plots import save
@@ -157,18 +157,9 @@ def result_state(trial_path: str | Path, results: str | Path, saturation: bool =
 
 
 def _write_whole(path: Path, data: bytes) -> None:
-    """``path`` written whole or not at all: hidden temporary file, fsync, rename."""
-    partial = path.with_name(f".{path.name}.{os.getpid()}.part")
-    try:
-        with open(partial, "wb") as handle:
-            handle.write(data)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(partial, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            partial.unlink()
-        raise
+    """``path`` written whole or not at all (``dipfit.io._atomic``), its temporary named ``*.part``
+    so that the next run recognises a killed run's leftover."""
+    write_atomic(path, data, suffix=".part")
 
 
 def fit_subject(trial_path: str | Path, results: str | Path, saturation: bool = False) -> str:
@@ -357,19 +348,10 @@ def _make_complete(folder: Path, make: Callable[[Path], object]) -> None:
     folder.parent.mkdir(parents=True, exist_ok=True)
     for stale in folder.parent.glob(f".{folder.name}.*.partial"):
         shutil.rmtree(stale, ignore_errors=True)
-    partial = folder.with_name(f".{folder.name}.{os.getpid()}.partial")
-    try:
+    if folder.exists() and any(folder.iterdir()):
+        raise DataError(f"{folder}: holds files but no trial CSV; move them, or give the trials with --trials")
+    with staged_folder(folder, suffix=".partial") as partial:
         make(partial)
-        if folder.exists():
-            try:
-                folder.rmdir()
-            except OSError:
-                raise DataError(f"{folder}: holds files but no trial CSV; move them, or give the trials with "
-                                "--trials") from None
-        os.replace(partial, folder)
-    except BaseException:
-        shutil.rmtree(partial, ignore_errors=True)
-        raise
 
 
 def check_scheduler_address(address: str) -> tuple[str, int] | None:
