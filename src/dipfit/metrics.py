@@ -9,6 +9,8 @@
   crosses 90 deg, interpolated linearly in frequency; [`moving_phase`][dipfit.metrics.moving_phase]
   gives the chirp's moving-window version.
 - [`hysteresis_width`][dipfit.metrics.hysteresis_width]: up-sweep minus down-sweep transition frequency.
+- [`sway_measures`][dipfit.metrics.sway_measures]: sway measures of a centre-of-pressure signal,
+  as the PDS authors computed them (below).
 
 Angles in, radians; phases out, degrees. The Hilbert transform is taken over the whole record
 so that every step sees the same analytic signal, without edge effects at step boundaries.
@@ -16,25 +18,52 @@ so that every step sees the same analytic signal, without edge effects at step b
 The tables come out as pandas DataFrames; pandas is imported when one is made, and the private
 ``_step_columns`` and ``_moving_phase_columns`` give the same columns as NumPy arrays, for the
 command line, which writes and draws them without importing pandas.
+
+**Sway measures** ([`sway_measures`][dipfit.metrics.sway_measures],
+[`SwayMeasures`][dipfit.metrics.SwayMeasures]) as the PDS authors computed their
+per-trial values (``PDSinfoCOP.txt``; reproduced within 0.13 % for subject 13, ``tests/test_forceplate.py``):
+
+- ``path_velocity_m_s``: length of the 2-D (AP, ML) CoP path over the duration (COPvelo;
+  Prieto et al. 1996, IEEE Trans Biomed Eng 43:956, "MVELO");
+- ``ellipse_area_m2``: area of the 95 % prediction ellipse, its semi-axes from the covariance's
+  eigenvalues scaled by the F distribution (Chew 1966, J Am Stat Assoc 61:605; Duarte's
+  ``hyperellipsoid``, BMClab) (COParea);
+- ``mean_frequency_hz``: the spectral mean frequency of the 2-D CoP, sum f P(f) / sum P(f) of the
+  AP and ML power spectra added (Welch: Hann window, segments of half the record, 50 % overlap,
+  each segment's mean removed; BMClab ``psd``) (COPmfreq). Prieto's "MFREQ", path velocity over
+  2 pi times the mean distance, is a different quantity: it is about twice COPmfreq on these data;
+- the antero-posterior variants ``rms_ap_m``, ``range_ap_m``, ``path_velocity_ap_m_s`` and
+  ``mean_frequency_ap_hz``.
+
+dipfit 0.1's ``sway_statistics`` keys were AP only: ``rms_m``, ``range_m`` and
+``mean_velocity_m_s`` are ``rms_ap_m``, ``range_ap_m`` and ``path_velocity_ap_m_s``;
+[`sway_statistics`][dipfit.metrics.sway_statistics] still returns them, and
+[`SwayMeasures`][dipfit.metrics.SwayMeasures] answers to them too.
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
+
+from dipfit.errors import DataError
 
 if TYPE_CHECKING:
     import pandas as pd
 
 __all__ = [
     "STEP_COLUMNS",
+    "SwayMeasures",
     "analytic_signal",
     "butterworth",
     "hysteresis_width",
     "moving_phase",
     "relative_phase",
     "step_metrics",
+    "sway_measures",
+    "sway_statistics",
     "transition_frequency",
     "whole_periods",
 ]
@@ -371,3 +400,160 @@ def hysteresis_width(up_transition: float | None, down_transition: float | None)
     if up_transition is None or down_transition is None:
         return None
     return float(up_transition - down_transition)
+
+
+# -- sway measures of a centre-of-pressure signal -----------------------------------------------
+@dataclass(frozen=True)
+class SwayMeasures:
+    """Sway measures of a CoP recording (module docstring, "Sway measures", for the definitions and sources).
+
+    Attributes
+    ----------
+    path_velocity_m_s : float
+        2-D (AP + ML) path length over the duration [m/s] (PDS COPvelo); NaN without ML.
+    ellipse_area_m2 : float
+        Area of the 95 % prediction ellipse [m^2] (PDS COParea); NaN without ML.
+    mean_frequency_hz : float
+        Spectral mean frequency of the 2-D CoP [Hz] (PDS COPmfreq); NaN without ML.
+    rms_ap_m : float
+        RMS distance of the AP CoP from its mean [m].
+    range_ap_m : float
+        Range (max - min) of the AP CoP [m].
+    path_velocity_ap_m_s : float
+        AP path length over the duration [m/s].
+    mean_frequency_ap_hz : float
+        Spectral mean frequency of the AP CoP [Hz].
+    duration_s : float
+        Last minus first sample time [s].
+    samples : int
+        Number of samples.
+    """
+
+    path_velocity_m_s: float
+    ellipse_area_m2: float
+    mean_frequency_hz: float
+    rms_ap_m: float
+    range_ap_m: float
+    path_velocity_ap_m_s: float
+    mean_frequency_ap_hz: float
+    duration_s: float
+    samples: int
+
+    #: dipfit 0.1's AP-only keys, still answered by ``measures[key]``.
+    OLD_KEYS: ClassVar[dict[str, str]] = {"rms_m": "rms_ap_m", "range_m": "range_ap_m",
+                                          "mean_velocity_m_s": "path_velocity_ap_m_s"}
+
+    def __getitem__(self, key: str) -> float:
+        name = self.OLD_KEYS.get(key, key)
+        if name not in self.__dataclass_fields__:
+            raise KeyError(key)
+        return getattr(self, name)
+
+    def to_dict(self) -> dict[str, float]:
+        """The measures by name (SI units in the names).
+
+        Returns
+        -------
+        dict
+            Field name -> value: the nine fields, ``samples`` an int, the others floats.
+        """
+        return asdict(self)
+
+
+def _mean_frequency(signals: list[np.ndarray], rate: float) -> float:
+    from scipy.signal import welch
+
+    n = signals[0].size
+    power = None
+    for signal in signals:
+        frequency, p = welch(signal, rate, window="hann", nperseg=int(np.ceil(n / 2)), detrend="constant")
+        power = p if power is None else power + p
+    return float(np.trapezoid(frequency * power, frequency) / np.trapezoid(power, frequency))
+
+
+def sway_measures(time, ap, ml=None) -> SwayMeasures:
+    """Sway measures of an antero-posterior (and medio-lateral) CoP signal.
+
+    Parameters
+    ----------
+    time : array_like, shape (n,)
+        Sample times [s], evenly spaced.
+    ap, ml : array_like, shape (n,)
+        CoP along the antero-posterior and medio-lateral axes [m]; without ``ml`` the 2-D
+        measures are NaN.
+
+    Returns
+    -------
+    SwayMeasures
+        The measures of the module docstring.
+
+    Raises
+    ------
+    DataError
+        If the arrays are not 1-D of the same length, have fewer than 20 samples or a NaN, or
+        time does not increase in even steps.
+    """
+    time, ap = np.asarray(time, float), np.asarray(ap, float)
+    ml = None if ml is None else np.asarray(ml, float)
+    signals = [ap] if ml is None else [ap, ml]
+    if time.ndim != 1 or any(s.shape != time.shape for s in signals):
+        raise DataError("sway measures: time and CoP must be 1-D arrays of the same length")
+    if time.size < 20:
+        raise DataError(f"sway measures: only {time.size} samples; give at least 20")
+    bad = ~np.isfinite(time) | np.any([~np.isfinite(s) for s in signals], axis=0)
+    if bad.any():
+        raise DataError(f"sway measures: {int(bad.sum())} samples are NaN (the first at sample "
+                        f"{int(np.flatnonzero(bad)[0])}): the CoP is undefined there (nobody, or not all of "
+                        "the weight, on the plates); choose a stretch of frames without them")
+    dt = np.diff(time)
+    if np.any(dt <= 0) or np.ptp(dt) > 0.01 * np.median(dt):
+        raise DataError("sway measures: time must increase in even steps; resample the CoP first")
+    duration, rate = float(time[-1] - time[0]), float(1.0 / np.median(dt))
+    ap_path = float(np.sum(np.abs(np.diff(ap))))
+    ap_stats = {
+        "rms_ap_m": float(np.sqrt(np.mean((ap - ap.mean()) ** 2))),
+        "range_ap_m": float(ap.max() - ap.min()),
+        "path_velocity_ap_m_s": ap_path / duration,
+        "mean_frequency_ap_hz": _mean_frequency([ap], rate),
+    }
+    if ml is None:
+        planar = {"path_velocity_m_s": np.nan, "ellipse_area_m2": np.nan, "mean_frequency_hz": np.nan}
+    else:
+        from scipy.stats import f as fisher
+
+        n = time.size
+        covariance = np.cov(np.vstack([ap, ml]))
+        scale = fisher.ppf(0.95, 2, n - 2) * 2 * (n - 1) * (n + 1) / (n * (n - 2))
+        planar = {
+            "path_velocity_m_s": float(np.sum(np.hypot(np.diff(ap), np.diff(ml)))) / duration,
+            "ellipse_area_m2": float(np.pi * scale * np.sqrt(np.linalg.det(covariance))),
+            "mean_frequency_hz": _mean_frequency([ap, ml], rate),
+        }
+    return SwayMeasures(**planar, **ap_stats, duration_s=duration, samples=int(time.size))
+
+
+def sway_statistics(time, cop) -> dict[str, float]:
+    """dipfit 0.1's AP-only statistics: ``rms_m`` [m], ``range_m`` [m], ``mean_velocity_m_s``
+    [m/s] (now [`sway_measures`][dipfit.metrics.sway_measures]' ``rms_ap_m``, ``range_ap_m``,
+    ``path_velocity_ap_m_s``).
+
+    Parameters
+    ----------
+    time : array_like, shape (n,)
+        Sample times [s], evenly spaced.
+    cop : array_like, shape (n,)
+        Antero-posterior CoP [m].
+
+    Returns
+    -------
+    dict of str to float
+        ``rms_m``, ``range_m`` and ``mean_velocity_m_s``.
+
+    Raises
+    ------
+    DataError
+        From [`sway_measures`][dipfit.metrics.sway_measures]: arrays of different
+        lengths, fewer than 20 samples, NaN, or uneven time steps.
+    """
+    measures = sway_measures(time, cop)
+    return {old: measures[old] for old in SwayMeasures.OLD_KEYS}

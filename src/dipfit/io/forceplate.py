@@ -1,4 +1,4 @@
-"""Force plates: the centre of pressure of C3D plates and of the PDS files, and sway measures.
+"""Force plates: the centre of pressure of C3D plates and of the PDS files.
 
 **C3D plates** ([`c3d_force_plates`][dipfit.io.forceplate.c3d_force_plates],
 [`centre_of_pressure`][dipfit.io.forceplate.centre_of_pressure]) follow ezc3d's force-platform model
@@ -44,39 +44,22 @@ is shipped in ``data/human/``): tab-separated, two plates, forces in N, CoP in m
 antero-posterior, Y vertical, Z medio-lateral. The net CoP is the plates' CoPs weighted by their
 vertical forces.
 
-**Sway measures** ([`sway_measures`][dipfit.io.forceplate.sway_measures],
-[`SwayMeasures`][dipfit.io.forceplate.SwayMeasures]) as the PDS authors computed their
-per-trial values (``PDSinfoCOP.txt``; reproduced within 0.13 % for subject 13, ``tests/test_forceplate.py``):
-
-- ``path_velocity_m_s``: length of the 2-D (AP, ML) CoP path over the duration (COPvelo;
-  Prieto et al. 1996, IEEE Trans Biomed Eng 43:956, "MVELO");
-- ``ellipse_area_m2``: area of the 95 % prediction ellipse, its semi-axes from the covariance's
-  eigenvalues scaled by the F distribution (Chew 1966, J Am Stat Assoc 61:605; Duarte's
-  ``hyperellipsoid``, BMClab) (COParea);
-- ``mean_frequency_hz``: the spectral mean frequency of the 2-D CoP, sum f P(f) / sum P(f) of the
-  AP and ML power spectra added (Welch: Hann window, segments of half the record, 50 % overlap,
-  each segment's mean removed; BMClab ``psd``) (COPmfreq). Prieto's "MFREQ", path velocity over
-  2 pi times the mean distance, is a different quantity: it is about twice COPmfreq on these data;
-- the antero-posterior variants ``rms_ap_m``, ``range_ap_m``, ``path_velocity_ap_m_s`` and
-  ``mean_frequency_ap_hz``.
-
-dipfit 0.1's ``sway_statistics`` keys were AP only: ``rms_m``, ``range_m`` and
-``mean_velocity_m_s`` are ``rms_ap_m``, ``range_ap_m`` and ``path_velocity_ap_m_s``;
-[`sway_statistics`][dipfit.io.forceplate.sway_statistics] still returns them, and
-[`SwayMeasures`][dipfit.io.forceplate.SwayMeasures] answers to them too.
+The **sway measures** (``sway_measures``, ``SwayMeasures``, ``sway_statistics``) are in
+[`dipfit.metrics`][dipfit.metrics], with the PDS authors' definitions; they are importable from
+here too, as before.
 """
 
 from __future__ import annotations
 
 import re
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import ClassVar
 
 import numpy as np
 import pandas as pd
 
 from dipfit.errors import DataError
+from dipfit.metrics import SwayMeasures, sway_measures, sway_statistics  # re-exported: their old home
 
 __all__ = [
     "ForcePlate",
@@ -552,135 +535,6 @@ def centre_of_pressure(plates: list[ForcePlate], analogs: np.ndarray, factor: in
 _PDS_COLUMNS = ("Time", "RGRF_X", "RGRF_Y", "LGRF_X", "LGRF_Y", "RCOP_X", "LCOP_X", "RCOP_Z", "LCOP_Z")
 
 
-@dataclass(frozen=True)
-class SwayMeasures:
-    """Sway measures of a CoP recording (module docstring for the definitions and sources).
-
-    Attributes
-    ----------
-    path_velocity_m_s : float
-        2-D (AP + ML) path length over the duration [m/s] (PDS COPvelo); NaN without ML.
-    ellipse_area_m2 : float
-        Area of the 95 % prediction ellipse [m^2] (PDS COParea); NaN without ML.
-    mean_frequency_hz : float
-        Spectral mean frequency of the 2-D CoP [Hz] (PDS COPmfreq); NaN without ML.
-    rms_ap_m : float
-        RMS distance of the AP CoP from its mean [m].
-    range_ap_m : float
-        Range (max - min) of the AP CoP [m].
-    path_velocity_ap_m_s : float
-        AP path length over the duration [m/s].
-    mean_frequency_ap_hz : float
-        Spectral mean frequency of the AP CoP [Hz].
-    duration_s : float
-        Last minus first sample time [s].
-    samples : int
-        Number of samples.
-    """
-
-    path_velocity_m_s: float
-    ellipse_area_m2: float
-    mean_frequency_hz: float
-    rms_ap_m: float
-    range_ap_m: float
-    path_velocity_ap_m_s: float
-    mean_frequency_ap_hz: float
-    duration_s: float
-    samples: int
-
-    #: dipfit 0.1's AP-only keys, still answered by ``measures[key]``.
-    OLD_KEYS: ClassVar[dict[str, str]] = {"rms_m": "rms_ap_m", "range_m": "range_ap_m",
-                                          "mean_velocity_m_s": "path_velocity_ap_m_s"}
-
-    def __getitem__(self, key: str) -> float:
-        name = self.OLD_KEYS.get(key, key)
-        if name not in self.__dataclass_fields__:
-            raise KeyError(key)
-        return getattr(self, name)
-
-    def to_dict(self) -> dict[str, float]:
-        """The measures by name (SI units in the names).
-
-        Returns
-        -------
-        dict
-            Field name -> value: the nine fields, ``samples`` an int, the others floats.
-        """
-        return asdict(self)
-
-
-def _mean_frequency(signals: list[np.ndarray], rate: float) -> float:
-    from scipy.signal import welch
-
-    n = signals[0].size
-    power = None
-    for signal in signals:
-        frequency, p = welch(signal, rate, window="hann", nperseg=int(np.ceil(n / 2)), detrend="constant")
-        power = p if power is None else power + p
-    return float(np.trapezoid(frequency * power, frequency) / np.trapezoid(power, frequency))
-
-
-def sway_measures(time, ap, ml=None) -> SwayMeasures:
-    """Sway measures of an antero-posterior (and medio-lateral) CoP signal.
-
-    Parameters
-    ----------
-    time : array_like, shape (n,)
-        Sample times [s], evenly spaced.
-    ap, ml : array_like, shape (n,)
-        CoP along the antero-posterior and medio-lateral axes [m]; without ``ml`` the 2-D
-        measures are NaN.
-
-    Returns
-    -------
-    SwayMeasures
-        The measures of the module docstring.
-
-    Raises
-    ------
-    DataError
-        If the arrays are not 1-D of the same length, have fewer than 20 samples or a NaN, or
-        time does not increase in even steps.
-    """
-    time, ap = np.asarray(time, float), np.asarray(ap, float)
-    ml = None if ml is None else np.asarray(ml, float)
-    signals = [ap] if ml is None else [ap, ml]
-    if time.ndim != 1 or any(s.shape != time.shape for s in signals):
-        raise DataError("sway measures: time and CoP must be 1-D arrays of the same length")
-    if time.size < 20:
-        raise DataError(f"sway measures: only {time.size} samples; give at least 20")
-    bad = ~np.isfinite(time) | np.any([~np.isfinite(s) for s in signals], axis=0)
-    if bad.any():
-        raise DataError(f"sway measures: {int(bad.sum())} samples are NaN (the first at sample "
-                        f"{int(np.flatnonzero(bad)[0])}): the CoP is undefined there (nobody, or not all of "
-                        "the weight, on the plates); choose a stretch of frames without them")
-    dt = np.diff(time)
-    if np.any(dt <= 0) or np.ptp(dt) > 0.01 * np.median(dt):
-        raise DataError("sway measures: time must increase in even steps; resample the CoP first")
-    duration, rate = float(time[-1] - time[0]), float(1.0 / np.median(dt))
-    ap_path = float(np.sum(np.abs(np.diff(ap))))
-    ap_stats = {
-        "rms_ap_m": float(np.sqrt(np.mean((ap - ap.mean()) ** 2))),
-        "range_ap_m": float(ap.max() - ap.min()),
-        "path_velocity_ap_m_s": ap_path / duration,
-        "mean_frequency_ap_hz": _mean_frequency([ap], rate),
-    }
-    if ml is None:
-        planar = {"path_velocity_m_s": np.nan, "ellipse_area_m2": np.nan, "mean_frequency_hz": np.nan}
-    else:
-        from scipy.stats import f as fisher
-
-        n = time.size
-        covariance = np.cov(np.vstack([ap, ml]))
-        scale = fisher.ppf(0.95, 2, n - 2) * 2 * (n - 1) * (n + 1) / (n * (n - 2))
-        planar = {
-            "path_velocity_m_s": float(np.sum(np.hypot(np.diff(ap), np.diff(ml)))) / duration,
-            "ellipse_area_m2": float(np.pi * scale * np.sqrt(np.linalg.det(covariance))),
-            "mean_frequency_hz": _mean_frequency([ap, ml], rate),
-        }
-    return SwayMeasures(**planar, **ap_stats, duration_s=duration, samples=int(time.size))
-
-
 @dataclass
 class ForcePlateRecording:
     """A CoP recording.
@@ -774,30 +628,3 @@ def read_pds_grf(path: str | Path) -> ForcePlateRecording:
     return ForcePlateRecording(time=values.Time.to_numpy(), cop=cop,
                                fx=values.RGRF_X.to_numpy() + values.LGRF_X.to_numpy(), fy=total,
                                source=str(path), cop_ml=cop_ml)
-
-
-def sway_statistics(time, cop) -> dict[str, float]:
-    """dipfit 0.1's AP-only statistics: ``rms_m`` [m], ``range_m`` [m], ``mean_velocity_m_s``
-    [m/s] (now [`sway_measures`][dipfit.io.forceplate.sway_measures]' ``rms_ap_m``, ``range_ap_m``,
-    ``path_velocity_ap_m_s``).
-
-    Parameters
-    ----------
-    time : array_like, shape (n,)
-        Sample times [s], evenly spaced.
-    cop : array_like, shape (n,)
-        Antero-posterior CoP [m].
-
-    Returns
-    -------
-    dict of str to float
-        ``rms_m``, ``range_m`` and ``mean_velocity_m_s``.
-
-    Raises
-    ------
-    DataError
-        From [`sway_measures`][dipfit.io.forceplate.sway_measures]: arrays of different
-        lengths, fewer than 20 samples, NaN, or uneven time steps.
-    """
-    measures = sway_measures(time, cop)
-    return {old: measures[old] for old in SwayMeasures.OLD_KEYS}
