@@ -21,11 +21,11 @@ import numpy as np
 from dipfit.errors import DataError
 from dipfit.metrics import (
     STEP_COLUMNS,
-    _moving_phase_columns,
-    _step_columns,
     analytic_signal,
     butterworth,
+    moving_phase_columns,
     relative_phase,
+    step_columns,
     step_metrics,
     transition_frequency,
 )
@@ -36,7 +36,8 @@ if TYPE_CHECKING:
     from dipfit.io.trial import Trial
     from dipfit.simulation import SimulationResult
 
-__all__ = ["DERIVATIVE_CUTOFF_HZ", "Analysis", "analyze", "chirp_transition", "simulation_steps"]
+__all__ = ["DERIVATIVE_CUTOFF_HZ", "Analysis", "analyze", "chirp_transition", "simulation_step_columns",
+           "simulation_steps"]
 
 #: Low-pass cutoff [Hz] of the angles before they are differentiated for the inverse dynamics:
 #: about four times the paper's highest target frequency (0.65 Hz). A 6 Hz motion-capture filter
@@ -63,12 +64,25 @@ def simulation_steps(result: SimulationResult) -> pd.DataFrame:
     """
     import pandas as pd
 
-    return pd.DataFrame(_simulation_step_columns(result), columns=list(STEP_COLUMNS))
+    return pd.DataFrame(simulation_step_columns(result), columns=list(STEP_COLUMNS))
 
 
-def _simulation_step_columns(result: SimulationResult, *, phi=None) -> dict[str, np.ndarray]:
-    """[`simulation_steps`][dipfit.analysis.simulation_steps] as a dict of ``STEP_COLUMNS`` arrays
-    (no pandas); ``phi`` the run's |relative phase| [deg] where the caller has it already."""
+def simulation_step_columns(result: SimulationResult, *, phi=None) -> dict[str, np.ndarray]:
+    """[`simulation_steps`][dipfit.analysis.simulation_steps] as a dict of ``STEP_COLUMNS`` arrays,
+    without pandas (the command line writes and draws them so).
+
+    Parameters
+    ----------
+    result : SimulationResult
+        A run of a stepped protocol.
+    phi : array (N,), optional
+        The run's |relative phase| [deg] where the caller has it already (else computed).
+
+    Returns
+    -------
+    dict of str to ndarray
+        ``STEP_COLUMNS`` -> one value per step; after a fall the step of the fall is left out.
+    """
     kept = slice(None)
     if result.fell:
         # Only the steps completed before the fall are analysed: the samples of the fall (a
@@ -79,7 +93,7 @@ def _simulation_step_columns(result: SimulationResult, *, phi=None) -> dict[str,
         if not before.size:  # it fell in its first step: no step to analyse
             return {name: np.array([]) for name in STEP_COLUMNS}
         kept, phi = slice(0, int(before[-1]) + 1), None
-    steps = _step_columns(result.time[kept], result.q[kept, 0], result.q[kept, 1], result.step[kept],
+    steps = step_columns(result.time[kept], result.q[kept, 0], result.q[kept, 1], result.step[kept],
                           result.phase[kept], ankle_torque=result.tau[kept, 0], hip_torque=result.tau[kept, 1],
                           cop=result.cop[kept], phi=phi)
     return steps
@@ -99,7 +113,7 @@ def chirp_transition(result: SimulationResult) -> float | None:
         The target frequency at the crossing [Hz]; None if the coordination never crosses.
     """
     phi = np.abs(relative_phase(result.q[:, 0], result.q[:, 1]))
-    window = _moving_phase_columns(result.time, phi, result.frequency)
+    window = moving_phase_columns(result.time, phi, result.frequency)
     return transition_frequency(window["frequency_hz"], window["phase_deg"])
 
 

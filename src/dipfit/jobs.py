@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING
 
 from dipfit import datasets
 from dipfit._drawing import Figures
-from dipfit.analysis import _simulation_step_columns, analyze, chirp_transition
+from dipfit.analysis import analyze, chirp_transition, simulation_step_columns
 from dipfit.anthropometrics import Body
 from dipfit.controller import ClosedLoop, Gains
 from dipfit.io.files import write_table
@@ -123,7 +123,7 @@ def _simulate_and_write(body: Body, out: Path, figures: Figures, *, protocol: st
     if protocol == "stepped":
         figures.draw(out / "timeseries.png", "timeseries_figure", result,
                      title=f"(a) relative phase over time, stepped protocol, {label}", phase=phase)
-        steps = _simulation_step_columns(result, phi=phase)
+        steps = simulation_step_columns(result, phi=phase)
         transition = transition_frequency(steps["frequency_hz"], steps["relative_phase_deg"])
         figures.draw(out / "steps.png", "steps_figure", steps, title=f"(a) relative phase, {label}",
                      transition=transition)

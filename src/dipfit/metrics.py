@@ -15,9 +15,10 @@
 Angles in, radians; phases out, degrees. The Hilbert transform is taken over the whole record
 so that every step sees the same analytic signal, without edge effects at step boundaries.
 
-The tables come out as pandas DataFrames; pandas is imported when one is made, and the private
-``_step_columns`` and ``_moving_phase_columns`` give the same columns as NumPy arrays, for the
-command line, which writes and draws them without importing pandas.
+The tables come out as pandas DataFrames; pandas is imported when one is made, and
+[`step_columns`][dipfit.metrics.step_columns] and [`moving_phase_columns`][dipfit.metrics.moving_phase_columns]
+give the same columns as NumPy arrays, for the command line, which writes and draws them
+without importing pandas.
 
 **Sway measures** ([`sway_measures`][dipfit.metrics.sway_measures],
 [`SwayMeasures`][dipfit.metrics.SwayMeasures]) as the PDS authors computed their
@@ -60,7 +61,9 @@ __all__ = [
     "butterworth",
     "hysteresis_width",
     "moving_phase",
+    "moving_phase_columns",
     "relative_phase",
+    "step_columns",
     "step_metrics",
     "sway_measures",
     "sway_statistics",
@@ -283,10 +286,25 @@ def _step_rows(time, ankle, hip, labels, phase, *, ankle_torque=None, hip_torque
     return rows
 
 
-def _step_columns(*args, **options) -> dict[str, np.ndarray]:
-    """[`step_metrics`][dipfit.metrics.step_metrics] as a dict of ``STEP_COLUMNS`` arrays, no pandas
-    (arguments as ``_step_rows``)."""
-    rows = _step_rows(*args, **options)
+def step_columns(time, ankle, hip, labels, phase, *, ankle_torque=None, hip_torque=None, cop=None,
+                 phi=None) -> dict[str, np.ndarray]:
+    """[`step_metrics`][dipfit.metrics.step_metrics] as a dict of ``STEP_COLUMNS`` arrays, without
+    pandas (the command line writes and draws them so).
+
+    Parameters
+    ----------
+    time, ankle, hip, labels, phase, ankle_torque, hip_torque, cop
+        As [`step_metrics`][dipfit.metrics.step_metrics].
+    phi : array (N,), optional
+        The samples' |relative phase| [deg] where the caller has it already (else computed).
+
+    Returns
+    -------
+    dict of str to ndarray
+        ``STEP_COLUMNS`` -> one value per step, in the order the steps first appear.
+    """
+    rows = _step_rows(time, ankle, hip, labels, phase, ankle_torque=ankle_torque, hip_torque=hip_torque, cop=cop,
+                      phi=phi)
     return {name: np.array([row[name] for row in rows], dtype=float) for name in STEP_COLUMNS}
 
 
@@ -360,14 +378,31 @@ def moving_phase(time, ankle, hip, frequency, *, window_s: float = 20.0, step_s:
     """
     import pandas as pd
 
-    return pd.DataFrame(_moving_phase_columns(time, np.abs(relative_phase(ankle, hip)), frequency,
-                                              window_s=window_s, step_s=step_s))
+    return pd.DataFrame(moving_phase_columns(time, np.abs(relative_phase(ankle, hip)), frequency,
+                                             window_s=window_s, step_s=step_s))
 
 
-def _moving_phase_columns(time, phi, frequency, *, window_s: float = 20.0, step_s: float = 1.0
-                          ) -> dict[str, np.ndarray]:
-    """The columns of [`moving_phase`][dipfit.metrics.moving_phase] as arrays, from the samples'
-    |relative phase| ``phi`` [deg]."""
+def moving_phase_columns(time, phi, frequency, *, window_s: float = 20.0, step_s: float = 1.0
+                         ) -> dict[str, np.ndarray]:
+    """The columns of [`moving_phase`][dipfit.metrics.moving_phase] as arrays, without pandas,
+    from the samples' |relative phase| ``phi`` [deg].
+
+    Parameters
+    ----------
+    time : array (N,)
+        Sample times [s], increasing.
+    phi : array (N,)
+        |relative phase| of the samples [deg].
+    frequency : array (N,)
+        Target frequency of the samples [Hz].
+    window_s, step_s : float
+        As [`moving_phase`][dipfit.metrics.moving_phase].
+
+    Returns
+    -------
+    dict of str to ndarray
+        ``time_s`` (window centres), ``frequency_hz`` and ``phase_deg`` (window means).
+    """
     time = np.asarray(time, float)
     frequency = np.asarray(frequency, float)
     centres = np.arange(time[0] + window_s / 2, time[-1] - window_s / 2 + 1e-9, step_s)

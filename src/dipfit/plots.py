@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from matplotlib.figure import Figure
 
-from dipfit.metrics import _moving_phase_columns, relative_phase
+from dipfit.metrics import moving_phase_columns, relative_phase
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -203,7 +203,7 @@ def timeseries_figure(result, *, title: str = "", phase=None) -> Figure:
     fig.subplots_adjust(left=0.10, right=0.97, bottom=0.06, top=0.87, hspace=0.45)
     time = result.time
     phi = np.abs(relative_phase(result.q[:, 0], result.q[:, 1])) if phase is None else np.asarray(phase, float)
-    window = _moving_phase_columns(time, phi, result.frequency)
+    window = moving_phase_columns(time, phi, result.frequency)
     axes[0].plot(*decimate(time, phi), color="0.7", lw=0.5, label="instantaneous")
     axes[0].plot(window["time_s"], window["phase_deg"], color="k", lw=1.5, label="20 s moving mean")
     axes[0].axhline(90, color="0.6", lw=0.8, ls="--")
@@ -294,7 +294,7 @@ def hysteresis_figure(up, down, *, transitions: tuple = (None, None)) -> Figure:
     for result, color, label, f_t in ((up, "tab:green", "up-chirp", transitions[0]),
                                       (down, "tab:purple", "down-chirp", transitions[1])):
         phi = np.abs(relative_phase(result.q[:, 0], result.q[:, 1]))
-        window = _moving_phase_columns(result.time, phi, result.frequency)
+        window = moving_phase_columns(result.time, phi, result.frequency)
         ax.plot(window["frequency_hz"], window["phase_deg"], color=color, label=label)
         if f_t is not None:
             ax.axvline(f_t, color=color, ls=":", lw=1)

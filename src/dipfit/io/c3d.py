@@ -32,7 +32,7 @@ import pandas as pd
 from dipfit._files import require_file
 from dipfit.errors import DataError
 from dipfit.io.forceplate import (
-    _LENGTH_UNITS,
+    LENGTH_UNITS,
     ForcePlateRecording,
     LoadRules,
     NetCop,
@@ -194,9 +194,9 @@ def _length_scale(c3d, path: Path, units: str | None) -> float:
     if not unit:
         raise DataError(f"{path}: POINT:UNITS is missing, so lengths cannot be converted to metres; "
                         "pass units='mm' (or 'm', 'cm'; dipfit import --units mm) for the file's lengths")
-    if unit_key(unit) not in _LENGTH_UNITS:
+    if unit_key(unit) not in LENGTH_UNITS:
         raise DataError(f"{path}: POINT:UNITS is {unit!r}; expected mm, cm or m")
-    return _LENGTH_UNITS[unit_key(unit)]
+    return LENGTH_UNITS[unit_key(unit)]
 
 
 def _frame_range(frames, n: int, path: Path) -> tuple[int, int]:
@@ -330,10 +330,10 @@ def _target(c3d, path, target, labels, points, rate, first, max_gap_s, axes, ank
                         "(ANALOG:LABELS); name one of them with --target")
     units = [str(v).strip() for v in _values(c3d, "ANALOG", "UNITS", [])]
     unit = units[channel] if channel < len(units) else ""
-    if unit_key(unit) not in _LENGTH_UNITS:
+    if unit_key(unit) not in LENGTH_UNITS:
         raise DataError(f"{path}: target channel {target!r} is in {unit or 'no unit'!r}, not a length; record the "
                         "target as a marker, or as a channel in m, cm or mm")
-    signal = to_point_rate(analogs[channel: channel + 1], factor)[0] * _LENGTH_UNITS[unit_key(unit)]
+    signal = to_point_rate(analogs[channel: channel + 1], factor)[0] * LENGTH_UNITS[unit_key(unit)]
     signal = signal[first: first + len(data)]
     if not np.all(np.isfinite(signal)):
         raise DataError(f"{path}: target channel {target!r} has NaN samples; fill them or choose other frames")

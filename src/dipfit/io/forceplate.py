@@ -78,7 +78,8 @@ __all__ = [
 GRAVITY = 9.81
 _FORCE_UNITS = {"n": 1.0, "kn": 1e3}
 _MOMENT_UNITS = {"nmm": 1e-3, "ncm": 1e-2, "nm": 1.0, "knm": 1e3}
-_LENGTH_UNITS = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
+#: Metres per length unit of a C3D file (POINT:UNITS, ANALOG:UNITS), by ``unit_key``.
+LENGTH_UNITS = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
 #: Channels per plate type; what each channel is.
 _PLATE_CHANNELS = {
     1: ("force", "force", "force", "length", "length", "moment"),
@@ -327,7 +328,7 @@ def c3d_force_plates(c3d, *, length_scale: float, where: str) -> tuple[list[Forc
         scales, assumed = [], []
         for c, what in zip(chans, kinds, strict=True):
             unit = unit_key(analog_units[c]) if c < len(analog_units) else ""
-            table = {"force": _FORCE_UNITS, "moment": _MOMENT_UNITS, "length": _LENGTH_UNITS}.get(what)
+            table = {"force": _FORCE_UNITS, "moment": _MOMENT_UNITS, "length": LENGTH_UNITS}.get(what)
             if table is not None and unit in table:
                 scales.append(table[unit])
                 continue

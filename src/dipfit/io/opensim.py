@@ -48,7 +48,7 @@ from dipfit._files import require_file
 from dipfit.anthropometrics import HEIGHT_FRACTIONS
 from dipfit.errors import DataError
 from dipfit.io.c3d import LabRecording
-from dipfit.io.forceplate import _LENGTH_UNITS, unit_key
+from dipfit.io.forceplate import LENGTH_UNITS, unit_key
 from dipfit.io.markers import MAX_GAP_S, angles_from_markers, fill_gaps, find_label
 
 __all__ = ["HYPEREXTENSION_LIMIT_DEG", "KNEE_LIMIT_DEG", "KNEE_NOTE_DEG", "read_mot", "read_trc"]
@@ -118,7 +118,7 @@ def read_trc(
     except (KeyError, ValueError):
         raise DataError(f"{path}: the header lacks DataRate, NumMarkers or Units (line 2-3); re-export the file") \
             from None
-    if unit_key(unit) not in _LENGTH_UNITS:
+    if unit_key(unit) not in LENGTH_UNITS:
         raise DataError(f"{path}: Units is {unit!r}; expected mm, cm or m")
     if not rate > 0:
         raise DataError(f"{path}: DataRate is {rate}; it must be positive (Hz)")
@@ -137,7 +137,7 @@ def read_trc(
     if np.any(~np.isfinite(time)) or np.any(step <= 0) or np.any(np.abs(step - 1 / rate) > 0.01 / rate):
         raise DataError(f"{path}: the Time column does not advance by 1/DataRate = {1 / rate:.4g} s in every row; "
                         "fix the file or its DataRate")
-    points = table[:, 2:].T.reshape(count, 3, -1).transpose(1, 0, 2) * _LENGTH_UNITS[unit_key(unit)]
+    points = table[:, 2:].T.reshape(count, 3, -1).transpose(1, 0, 2) * LENGTH_UNITS[unit_key(unit)]
     first, last = (0, points.shape[2]) if frames is None else tuple(int(v) for v in frames)
     if not 0 <= first < last <= points.shape[2]:
         raise DataError(f"{path}: frames {first}:{last} are not inside the file's {points.shape[2]} frames")

@@ -279,7 +279,7 @@ def study_cohort(out: str | Path, *, trials: str | Path | None = None, quick: bo
     out = Path(out)
     work = out if work is None else Path(work)
     if scheduler is not None and check_scheduler_address(scheduler) is not None:
-        _probe(scheduler)  # before anything is made: a wrong address leaves nothing behind
+        probe_scheduler(scheduler)  # before anything is made: a wrong address leaves nothing behind
     if trials is None:
         trials = work / "trials"
         if not any(trials.glob("*.csv")):
@@ -382,7 +382,7 @@ def check_scheduler_address(address: str) -> tuple[str, int] | None:
     return parts.hostname, port
 
 
-def _probe(address: str) -> None:
+def probe_scheduler(address: str) -> None:
     """Check that a Dask scheduler answers at ``address`` before handing it to dask.
 
     A plain TCP connection first, so that a refused port or an unknown host is one line at once
@@ -392,6 +392,16 @@ def _probe(address: str) -> None:
     timeout covers the connection, not the handshake: a ``python -m http.server`` kept it
     waiting past 40 s with ``timeout=5``). No bytes within ``SCHEDULER_TIMEOUT_S``, or text,
     and it is not a Dask scheduler.
+
+    Parameters
+    ----------
+    address
+        The scheduler's address, ``tcp://host:port`` or ``host:port``.
+
+    Raises
+    ------
+    SchedulerError
+        If nothing answers there, or what answers is not a Dask scheduler.
     """
     host, port = check_scheduler_address(address)
     try:
@@ -552,7 +562,7 @@ def _map_dask(function, tasks, scheduler, jobs, done, lost) -> None:
                 cluster = LocalCluster(n_workers=max(jobs, 1), threads_per_worker=1, dashboard_address=None)
                 client = Client(cluster, timeout=SCHEDULER_TIMEOUT_S)
             else:
-                _probe(scheduler)
+                probe_scheduler(scheduler)
                 try:
                     client = Client(scheduler, timeout=SCHEDULER_TIMEOUT_S)
                 except (OSError, TimeoutError) as exc:

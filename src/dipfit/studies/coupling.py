@@ -49,7 +49,7 @@ from dipfit.plots import save
 from dipfit.progress import Progress, lines
 from dipfit.protocols import stepped
 from dipfit.simulation import simulate
-from dipfit.studies.cohort import _probe, check_scheduler_address, map_tasks
+from dipfit.studies.cohort import check_scheduler_address, map_tasks, probe_scheduler
 
 __all__ = ["CANDIDATES", "FAMILIES", "Twin", "choose", "fit_candidate", "make_twins", "study_coupling"]
 
@@ -337,7 +337,7 @@ def study_coupling(out: str | Path, *, quick: bool = False, twins: int | None = 
         If a worker dies or the scheduler is lost.
     """
     if scheduler is not None and check_scheduler_address(scheduler) is not None:
-        _probe(scheduler)  # before any twin is simulated: a wrong address costs nothing
+        probe_scheduler(scheduler)  # before any twin is simulated: a wrong address costs nothing
     progress = progress or lines()
     out = Path(out)
     (out / "twins").mkdir(parents=True, exist_ok=True)
