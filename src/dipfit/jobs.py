@@ -7,7 +7,6 @@ user's ``--out`` on success) and returns the summary it wrote to ``summary.json`
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -271,53 +270,15 @@ def run_fit(trial: Trial, out: str | Path, *, saturation: bool = True, frequenci
         If a step asked for is not in the trial.
     """
     from dipfit.fitting import fit
+    from dipfit.fitting.files import write_fit_files
 
     out = Path(out)
 
     table = fit(trial, steps=frequencies, saturation=saturation, mode=mode,
                 shared=None if shared is None else tuple(shared), options=options, passive=passive,
                 progress=progress)
-    return _write_fit(table, out)
-
-
-def _write_fit(table, out: Path):
-    """gains.csv, correlations.csv, the figures and summary.json of a fit. The step figures are
-    drawn by forked processes (``dipfit._drawing``, where it is safe) while this
-    process writes the tables and draws the gains (benchmarks/bench_fit.py: the 12 step figures
-    4.2 s so, 5.8 s in one process)."""
-    from dipfit.plots import gains_figure, save
-
-    with Figures(parallel=True) as figures:
-        for result in table.results:
-            figures.draw(out / f"fit_{result.frequency:.2f}hz.png", "fit_figure", result)
-        frame = table.to_dataframe()
-        write_table(frame, out / "gains.csv")
-        write_table(table.correlations(), out / "correlations.csv")
-        save(gains_figure(frame, bounds=table.bounds), out / "gains.png")
-    (out / "summary.json").write_text(json.dumps(_fit_summary(table), indent=2, allow_nan=False) + "\n")
+    write_fit_files(table, out)  # the writer GainTable.save uses: the same files
     return table
-
-
-def _fit_summary(table) -> dict:
-    """The trial-level results of a fit: mode, AIC/BIC, the take-over events, notes."""
-    def number(x):
-        return None if x is None or not math.isfinite(x) else float(x)
-
-    schedule = table.schedule
-    events = []
-    if schedule is not None:
-        event_se: dict = {}
-        for result in table.results:  # per step, the events its own NLP timed; the best-determined
-            for k, se in result.extra.get("event_se_s", {}).items():
-                event_se[k] = min(se, event_se.get(k, math.inf))
-        for k, event in enumerate(schedule.events):
-            events.append({"kind": event.kind, "time_s": float(event.time), "window_s": list(map(float, event.window)),
-                           "se_s": number(event_se.get(k))})
-    shared = list(table.results[0].extra.get("shared", ())) if table.results else []
-    return {"mode": table.mode, "passive": table.passive, "shared": shared, "steps": len(table.results),
-            "steps_fitted": sum(r.success for r in table.results),
-            "aic": number(table.aic), "bic": number(table.bic), "seconds": round(float(table.seconds), 2),
-            "takeover_events": events, "notes": list(table.notes)}
 
 
 def run_analyze(trial: Trial, out: str | Path) -> dict:

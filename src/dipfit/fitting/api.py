@@ -36,6 +36,7 @@ import contextlib
 import time
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -351,6 +352,35 @@ class GainTable:
         self.results = list(results)
         self.mode, self.schedule, self.aic, self.bic, self.seconds = mode, schedule, aic, bic, seconds
         self.bounds, self.notes, self.passive = bounds, tuple(notes), passive
+
+    def save(self, folder: str | Path) -> Path:
+        """Write the fit's files into ``folder``, all or nothing, as ``dipfit fit --out`` does:
+        ``gains.csv``, ``correlations.csv``, ``summary.json``, ``gains.png`` and a figure per step
+        ([`dipfit.fitting.files`][dipfit.fitting.files], through
+        [`output_folder`][dipfit.io.outputs.output_folder]).
+
+        Parameters
+        ----------
+        folder
+            The output folder; created if missing. Only files a previous dipfit run wrote there
+            are replaced.
+
+        Returns
+        -------
+        Path
+            ``folder``.
+
+        Raises
+        ------
+        OutputError
+            If the folder cannot be written, or a file in the way is not dipfit's.
+        """
+        from dipfit.fitting.files import FIT_FILES, write_fit_files
+        from dipfit.io.outputs import output_folder
+
+        with output_folder(folder, produces=FIT_FILES, command="GainTable.save") as staging:
+            write_fit_files(self, staging)
+        return Path(folder)
 
     def to_dataframe(self) -> pd.DataFrame:
         """The table of ``gains.csv``.
