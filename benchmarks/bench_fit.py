@@ -163,9 +163,9 @@ def main() -> None:
         from dipfit.fitting.api import (
             WHOLE_FIRST_ITERATIONS,
             _fitting_loop,
-            _profile_checked,
-            _profile_checked_all,
             fit_records,
+            profile_checked,
+            profile_checked_all,
             replace_options,
         )
 
@@ -182,9 +182,9 @@ def main() -> None:
         print(f"   this host's reference workload (host_reference) {reference:.3f} s: the fit is "
               f"{t_whole / reference:.0f} times it")
         free = [k == 0 for k in range(len(steps))]
-        t_serial, serial = timed(lambda: [_profile_checked(loop, s, r, x0_free=f)
+        t_serial, serial = timed(lambda: [profile_checked(loop, s, r, x0_free=f)
                                           for s, r, f in zip(steps, unchecked, free, strict=True)])
-        t_forked, forked = timed(lambda: _profile_checked_all(loop, steps, unchecked, free))
+        t_forked, forked = timed(lambda: profile_checked_all(loop, steps, unchecked, free))
         same = all(np.array_equal(a.se, b.se) and a.flags == b.flags for a, b in zip(serial, forked, strict=True))
         print(f"   its profile checks (12 steps): one after the other {t_serial:.1f} s, forked "
               f"(dipfit._forking, {processes()} processes) {t_forked:.1f} s, ratio {t_serial / t_forked:.2f}; "

@@ -274,13 +274,13 @@ def test_every_dotted_name_in_the_docs_resolves():
 
 def fit_writes():
     """The names of the files ``dipfit fit`` writes, from the code: its declared products and the
-    names ``_write_fit`` writes (a formatted field as a pattern)."""
+    names ``write_fit_files`` writes (a formatted field as a pattern)."""
     import fnmatch
 
-    from dipfit import jobs
     from dipfit.cli import PRODUCES
+    from dipfit.fitting.results import write_fit_files
 
-    source = inspect.getsource(jobs._write_fit)
+    source = inspect.getsource(write_fit_files)
     names = set(PRODUCES["fit"]) | set(re.findall(r'out / f?"([^"]+)"', source))
     patterns = [re.sub(r"\{[^}]*\}", "*", name) for name in names]
     return names, lambda file: any(fnmatch.fnmatch(file, p) for p in patterns)

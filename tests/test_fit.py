@@ -177,7 +177,7 @@ def test_the_profile_checks_rule_sets_the_standard_errors_and_flags(saturated_tr
     monkeypatch.setattr(assess, "profile_check", lambda *args, **kwargs: (widening, nonlinear, np.ones((12, 4))))
     loop = api._fitting_loop(trial.body, saturation=True, strategy="takeover", bos="functional",
                              options=FitOptions())
-    checked = api._profile_checked(loop, trial.fit_steps([fitted.frequency])[0], before, x0_free=True)
+    checked = api.profile_checked(loop, trial.fit_steps([fitted.frequency])[0], before, x0_free=True)
     np.testing.assert_allclose(checked.se, before.se * widening[4:])
     assert [checked.flags[n] for n in GAIN_NAMES[:3]] == ["ok", "not_identifiable", "not_identifiable"]
     assert all(checked.flags[n] == "ok" for n in GAIN_NAMES[3:])
@@ -199,7 +199,7 @@ def test_the_profile_checks_runs_are_the_fits_single_shooting(saturated_trial):
     rng = np.random.default_rng(4)
     x0 = np.array([0.01, -0.02, 0.0, 0.05])[:, None] * rng.uniform(0.5, 1.5, (1, 3))
     s = (TRUTH.to_vector() / p_ref)[:, None] * rng.uniform(0.9, 1.1, (8, 3))
-    runs = api._probe_angles(loop, record, inputs, x0, s, p_ref)
+    runs = api.probe_angles(loop, record, inputs, x0, s, p_ref)
     for m in range(3):
         alone = nlp.rollout(loop, record, inputs, x0[:, m], s[:, m][None, :], p_ref)
         np.testing.assert_allclose(runs[:, :, m], alone[0:2].T, rtol=0, atol=1e-12)
@@ -222,7 +222,7 @@ def test_the_nlps_assembled_derivatives_are_casadis_automatic_ones(saturated_tri
                                  trial.data.frequency_hz.to_numpy())
     record = Record.of_steps(trial.fit_steps([0.3, 0.45]), schedule)
     p_ref = api.parameter_reference(loop)
-    problem = api._Problem(loop, [record], schedule, api._shared_index(loop, ("damping_hip",)),
+    problem = api._Problem(loop, [record], schedule, api.shared_index(loop, ("damping_hip",)),
                            Bounds.physiological(trial.body), options, p_ref)
     assert len(problem.events) == 1  # the take-over's onset is timed inside the 0.45 Hz step
     rng = np.random.default_rng(5)
@@ -602,16 +602,16 @@ def test_a_noiseless_step_is_not_tested_for_whiteness_and_says_so(dip):
 
 
 def test_a_whole_trial_step_apart_from_its_per_step_fit_is_not_identifiable():
-    from dipfit.fitting.api import AGREEMENT_SE, _agreement_checked
+    from dipfit.fitting.api import AGREEMENT_SE, agreement_checked
 
     names = tuple(GAIN_NAMES)
     se = np.full(8, 10.0)
     base = fit_result_like(np.full(8, 100.0), se, names)
     near = fit_result_like(np.full(8, 100.0) + 0.5 * AGREEMENT_SE * se, se, names)
     apart = fit_result_like(np.r_[100.0 + 1.5 * AGREEMENT_SE * 10.0, np.full(7, 100.0)], se, names)
-    agreed = _agreement_checked(replace(base, extra={"per_step": near}))
+    agreed = agreement_checked(replace(base, extra={"per_step": near}))
     assert all(flag == "ok" for flag in agreed.flags.values()) and agreed.extra["per_step_disagrees"] == []
-    split = _agreement_checked(replace(base, extra={"per_step": apart}))
+    split = agreement_checked(replace(base, extra={"per_step": apart}))
     assert split.flags["kp_ankle"] == "not_identifiable" and split.extra["per_step_disagrees"] == ["kp_ankle"]
     assert all(split.flags[n] == "ok" for n in names[1:])
     assert "another solution" in split.message and "kp_ankle" in split.message

@@ -48,13 +48,13 @@ from dipfit.fitting.assess import (  # noqa: F401  (AGREEMENT_SE, NOISELESS_SD_D
     AGREEMENT_SE,
     NOISELESS_SD_DEG,
     PROBE_CHUNK,
-    _agreeing,
-    _agreement_checked,
-    _assess,
-    _probe_angles,
-    _profile_checked,
-    _profile_checked_all,
-    _trial_criteria,
+    agreement_checked,
+    assess_solution,
+    count_agreeing,
+    probe_angles,
+    profile_checked,
+    profile_checked_all,
+    trial_criteria,
 )
 from dipfit.fitting.problem import Bounds, estimate_schedule
 from dipfit.fitting.results import IPOPT_STATUS, SUCCESS_STATUSES, FitOptions, FitResult, GainTable, Status
@@ -63,13 +63,13 @@ from dipfit.fitting.solve import (  # noqa: F401  (ATTEMPT_ITERATIONS, EVENT_TAI
     EVENT_TAIL,
     Problem,
     Solved,
-    _full_start,
-    _shared_index,
-    _solve_from,
+    full_start,
     parameter_bounds,
     parameter_reference,
+    shared_index,
+    solve_from,
 )
-from dipfit.fitting.starts import _needing_starts, _with_more_starts
+from dipfit.fitting.starts import needing_starts, with_more_starts
 from dipfit.fitting.statistics import information_criteria
 from dipfit.limits import require_fit_memory
 from dipfit.model import DIP
@@ -135,19 +135,19 @@ def fit_records(loop: ClosedLoop, records: list[Record], *, schedule: ShareSched
     unknown = [name for name in shared if name not in names]
     if unknown:
         raise FitError(f"shared: unknown parameters {unknown}; the parameters are {', '.join(names)}")
-    shared_index = _shared_index(loop, shared)
+    shared_at = shared_index(loop, shared)
     p_ref = parameter_reference(loop)
     start_time = time.perf_counter()
-    problem = Problem(loop, records, schedule, shared_index, bounds, options, p_ref, timed_events)
+    problem = Problem(loop, records, schedule, shared_at, bounds, options, p_ref, timed_events)
     problem.progress = progress
     n_steps = problem.n_steps
     starts = [np.tile(p_ref, (n_steps, 1))] if starts is None else starts
-    scaled = [_full_start(loop, s, n_steps) / p_ref for s in starts]
-    best, converged = _solve_from(problem, scaled, nodes, progress)
-    results = _assess(problem, best, time.perf_counter() - start_time, len(scaled), 1)
+    scaled = [full_start(loop, s, n_steps) / p_ref for s in starts]
+    best, converged = solve_from(problem, scaled, nodes, progress)
+    results = assess_solution(problem, best, time.perf_counter() - start_time, len(scaled), 1)
     if converged and results[0].success:
         se = np.array([r.se / p_ref for r in results])
-        agreeing = _agreeing(problem.params_of(best.w).ravel(), [c.ravel() for c in converged], se.ravel())
+        agreeing = count_agreeing(problem.params_of(best.w).ravel(), [c.ravel() for c in converged], se.ravel())
         for r in results:
             r.starts_agreeing = agreeing
     elif not converged:
@@ -308,7 +308,7 @@ def _fit_trial(trial, *, steps, saturation: bool, strategy, mode: str, shared, b
             results, schedule = _step_chain(loop, step_list, schedule, bounds, options, progress, 0, len(step_list))
         else:
             if whole:
-                prebuilt = Problem(loop, [Record.of_steps(step_list)], None, _shared_index(loop, shared), bounds,
+                prebuilt = Problem(loop, [Record.of_steps(step_list)], None, shared_index(loop, shared), bounds,
                                     options, parameter_reference(loop))
                 prebuilt.solver(options.damping[0], prebuilt.attempt_limits()[0])
             results, _ = _step_chain(loop, step_list[:split], None, bounds, options, progress, 0, len(step_list))
@@ -317,7 +317,7 @@ def _fit_trial(trial, *, steps, saturation: bool, strategy, mode: str, shared, b
                 _report_step(progress, k, len(step_list), r)
             results = results + later
     if options.further_starts:
-        results = _with_more_starts(loop, step_list, results, schedule, bounds, options, p_ref, progress)
+        results = with_more_starts(loop, step_list, results, schedule, bounds, options, p_ref, progress)
     schedule = _timed_schedule(schedule, step_list, results)
 
     def per_step_table(why: str | None = None) -> GainTable:
@@ -326,8 +326,8 @@ def _fit_trial(trial, *, steps, saturation: bool, strategy, mode: str, shared, b
             notes.append(why)
             if progress is not None:
                 progress(len(step_list), len(step_list), why)
-        aic, bic = _trial_criteria(results)
-        checked = _profile_checked_all(loop, step_list, results, [True] * len(results))
+        aic, bic = trial_criteria(results)
+        checked = profile_checked_all(loop, step_list, results, [True] * len(results))
         return GainTable(checked, mode="per-step", schedule=schedule, aic=aic, bic=bic,
                          seconds=time.perf_counter() - started, bounds=bounds, notes=notes, passive=loop.passive_name)
 
@@ -381,8 +381,8 @@ def _whole_table(loop: ClosedLoop, record: Record, results: list[FitResult], pro
     n_obs = sum(r.measured.size for r in results)
     k_free = len(problem.shared) + len(problem.layout.own) * problem.n_steps + nlp.NX
     aic, bic = information_criteria(rss, n_obs, k_free)
-    results = _profile_checked_all(loop, record.steps, results, [k == 0 for k in range(len(results))])
-    results = [_agreement_checked(r) for r in results]
+    results = profile_checked_all(loop, record.steps, results, [k == 0 for k in range(len(results))])
+    results = [agreement_checked(r) for r in results]
     return GainTable(results, mode="whole-trial", schedule=schedule, aic=aic, bic=bic,
                      seconds=time.perf_counter() - started, bounds=bounds, notes=notes, passive=loop.passive_name)
 
@@ -409,7 +409,7 @@ def _whole_first(loop: ClosedLoop, steps: list[Step], bounds: Bounds, options: F
     first = replace_options(options, max_iter=limit, damping=options.damping[:1])
     record = Record.of_steps(steps)
     results, problem, solved = fit_records(loop, [record], bounds=bounds, options=first, progress=progress)
-    unclean = [results[k].frequency for k in _needing_starts(results)]
+    unclean = [results[k].frequency for k in needing_starts(results)]
     if solved.status not in SUCCESS_STATUSES or unclean:
         why = (f"did not converge within {limit} iterations" if solved.status not in SUCCESS_STATUSES
                else f"left {', '.join(f'{f:.2f}' for f in unclean)} Hz failed, on a bound or apart from its neighbours")
@@ -545,7 +545,7 @@ def fit_step(step: Step, body=None, *, gains0: Gains | None = None, bounds: Boun
     starts = None if gains0 is None else [gains0.to_vector()[None, :]]
     results, _, _ = fit_records(loop, [Record.of_step(step, schedule)], schedule=schedule, bounds=bounds,
                                 options=options, starts=starts, timed_events=options.profile_events)
-    return _profile_checked(loop, step, results[0], x0_free=True)
+    return profile_checked(loop, step, results[0], x0_free=True)
 
 
 def replace_options(options: FitOptions, **changes) -> FitOptions:

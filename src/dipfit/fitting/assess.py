@@ -44,7 +44,7 @@ __all__: list[str] = []
 NOISELESS_SD_DEG = 0.005
 
 
-def _assess(problem: Problem, solved: Solved, seconds: float, starts: int, agreeing: int) -> list[FitResult]:
+def assess_solution(problem: Problem, solved: Solved, seconds: float, starts: int, agreeing: int) -> list[FitResult]:
     """FitResults of a solve: standard errors, flags, whiteness and information criteria per step."""
     lay, p_ref, options = problem.layout, problem.p_ref, problem.options
     names, npar = problem.loop.parameter_names, len(p_ref)
@@ -213,7 +213,7 @@ def _probe_map(loop: ClosedLoop, dt: float, p_ref: tuple[float, ...], runs: int)
     return one.mapaccum(PROBE_CHUNK)
 
 
-def _probe_angles(loop: ClosedLoop, record: Record, inputs: np.ndarray, x0: np.ndarray, s: np.ndarray,
+def probe_angles(loop: ClosedLoop, record: Record, inputs: np.ndarray, x0: np.ndarray, s: np.ndarray,
                   p_ref: tuple[float, ...]) -> np.ndarray:
     """Angles (N, 2, M) of M single-shooting runs over a one-step record, from the states x0
     (4, M) with the scaled parameters s (n_params, M) (the fit's discretisation, as nlp.rollout)."""
@@ -233,7 +233,7 @@ def _probe_angles(loop: ClosedLoop, record: Record, inputs: np.ndarray, x0: np.n
     return angles
 
 
-def _profile_checked(loop: ClosedLoop, step: Step, result: FitResult, *, x0_free: bool) -> FitResult:
+def profile_checked(loop: ClosedLoop, step: Step, result: FitResult, *, x0_free: bool) -> FitResult:
     """``result`` after the profile check (statistics.profile_check) on the step's own samples.
 
     The profile lines run through the step's own free parameters (and its initial state when
@@ -248,9 +248,9 @@ def _profile_checked(loop: ClosedLoop, step: Step, result: FitResult, *, x0_free
     return result if outcome is None else replace(result, **outcome)
 
 
-def _profile_checked_all(loop: ClosedLoop, steps: list[Step], results: list[FitResult],
+def profile_checked_all(loop: ClosedLoop, steps: list[Step], results: list[FitResult],
                          x0_free: list[bool]) -> list[FitResult]:
-    """``_profile_checked`` of every step, shared by this
+    """``profile_checked`` of every step, shared by this
     process and forked ones (one a core, ``dipfit._forking``), balanced by the
     steps' samples: the steps' checks are independent."""
     outcomes = fork_map(lambda job: _profile_outcome(loop, *job),
@@ -285,7 +285,7 @@ def _profile_outcome(loop: ClosedLoop, step: Step, result: FitResult, x0_free: b
         x0 = np.repeat(nodes[:, :1], runs, axis=1) + (delta[:n_x0] if x0_free else 0.0)
         scaled = np.repeat(s[:, None], runs, axis=1)
         scaled[own] += delta[n_x0:]
-        angles = _probe_angles(loop, record, inputs, x0, scaled, tuple(p_ref))
+        angles = probe_angles(loop, record, inputs, x0, scaled, tuple(p_ref))
         return (angles - record.q[:, :, None]).reshape(2 * record.n, runs)
 
     at_estimate = residual_of(np.zeros((len(columns), 1)))[:, 0]  # the runs' own discretisation
@@ -305,7 +305,7 @@ def _profile_outcome(loop: ClosedLoop, step: Step, result: FitResult, x0_free: b
                       "quadratic_se": result.se.copy()}}
 
 
-def _agreeing(best: np.ndarray, candidates: list[np.ndarray], se_scaled: np.ndarray) -> int:
+def count_agreeing(best: np.ndarray, candidates: list[np.ndarray], se_scaled: np.ndarray) -> int:
     """How many candidate solutions lie within one standard error (or 1 %) of the best one."""
     tolerance = np.where(np.isfinite(se_scaled), np.maximum(se_scaled, 0.01 * np.abs(best)), 0.01 * np.abs(best))
     return int(sum(np.all(np.abs(c - best) <= tolerance) for c in candidates))
@@ -317,7 +317,7 @@ def _agreeing(best: np.ndarray, candidates: list[np.ndarray], se_scaled: np.ndar
 AGREEMENT_SE = 2.0
 
 
-def _agreement_checked(result: FitResult) -> FitResult:
+def agreement_checked(result: FitResult) -> FitResult:
     """``result`` (a whole-trial step) with the parameters ok in both it and its per-step fit
     (``extra["per_step"]``) but further apart than AGREEMENT_SE standard errors flagged
     ``not_identifiable``, named in ``extra["per_step_disagrees"]`` and in the message."""
@@ -339,7 +339,7 @@ def _agreement_checked(result: FitResult) -> FitResult:
                    extra={**result.extra, "per_step_disagrees": apart})
 
 
-def _trial_criteria(results: list[FitResult]) -> tuple[float, float]:
+def trial_criteria(results: list[FitResult]) -> tuple[float, float]:
     ok = [r for r in results if np.isfinite(r.aic)]
     if not ok:
         return float("nan"), float("nan")

@@ -7,7 +7,10 @@ a step's [`FitResult`][dipfit.fitting.results.FitResult] and the trial's
 from __future__ import annotations
 
 import enum
+import json
+import math
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -19,7 +22,8 @@ from dipfit.fitting.problem import Bounds
 from dipfit.fitting.statistics import MAX_LOWBAND_EXCESS
 from dipfit.records import ShareSchedule
 
-__all__ = ["IPOPT_STATUS", "SUCCESS_STATUSES", "FitOptions", "FitResult", "Flag", "GainTable", "Status"]
+__all__ = ["FIT_FILES", "IPOPT_STATUS", "SUCCESS_STATUSES", "FitOptions", "FitResult", "Flag", "GainTable", "Status",
+           "fit_summary", "write_fit_files"]
 
 
 class _Word(str, enum.Enum):
@@ -338,6 +342,34 @@ class GainTable:
         self.mode, self.schedule, self.aic, self.bic, self.seconds = mode, schedule, aic, bic, seconds
         self.bounds, self.notes, self.passive = bounds, tuple(notes), passive
 
+    def save(self, folder: str | Path) -> Path:
+        """Write the fit's files into ``folder``, all or nothing, as ``dipfit fit --out`` does:
+        ``gains.csv``, ``correlations.csv``, ``summary.json``, ``gains.png`` and a figure per step
+        ([`write_fit_files`][dipfit.fitting.results.write_fit_files], through
+        [`output_folder`][dipfit.io.outputs.output_folder]).
+
+        Parameters
+        ----------
+        folder
+            The output folder; created if missing. Only files a previous dipfit run wrote there
+            are replaced.
+
+        Returns
+        -------
+        Path
+            ``folder``.
+
+        Raises
+        ------
+        OutputError
+            If the folder cannot be written, or a file in the way is not dipfit's.
+        """
+        from dipfit.io.outputs import output_folder
+
+        with output_folder(folder, produces=FIT_FILES, command="GainTable.save") as staging:
+            write_fit_files(self, staging)
+        return Path(folder)
+
     def to_dataframe(self) -> pd.DataFrame:
         """The table of ``gains.csv``.
 
@@ -402,3 +434,78 @@ class GainTable:
     def _repr_html_(self) -> str:
         columns = ["frequency_hz", *GAIN_NAMES, "status"]
         return self.to_dataframe()[columns].to_html(index=False, float_format=lambda v: f"{v:.4g}")
+
+
+#: The files every fit writes (besides one ``fit_<f>hz.png`` per step).
+FIT_FILES = ("gains.csv", "correlations.csv", "gains.png", "summary.json")
+
+
+def write_fit_files(table: GainTable, out: str | Path) -> Path:
+    """Write gains.csv, correlations.csv, the figures and summary.json of a fit into ``out``.
+
+    The step figures are drawn by forked processes (``dipfit._drawing``, where it is safe) while
+    this process writes the tables and draws the gains (benchmarks/bench_fit.py: the 12 step
+    figures 4.2 s so, 5.8 s in one process). ``out`` is written into directly: give it a staging
+    folder (``dipfit.io.output_folder``) for an all-or-nothing result, as ``GainTable.save`` does.
+
+    Parameters
+    ----------
+    table
+        The fit.
+    out
+        An existing folder.
+
+    Returns
+    -------
+    Path
+        ``out``.
+    """
+    from dipfit._drawing import Figures
+    from dipfit.io.files import write_table
+    from dipfit.plots import gains_figure, save
+
+    out = Path(out)
+    with Figures(parallel=True) as figures:
+        for result in table.results:
+            figures.draw(out / f"fit_{result.frequency:.2f}hz.png", "fit_figure", result)
+        frame = table.to_dataframe()
+        write_table(frame, out / "gains.csv")
+        write_table(table.correlations(), out / "correlations.csv")
+        save(gains_figure(frame, bounds=table.bounds), out / "gains.png")
+    (out / "summary.json").write_text(json.dumps(fit_summary(table), indent=2, allow_nan=False) + "\n")
+    return out
+
+
+def fit_summary(table: GainTable) -> dict:
+    """The trial-level results of a fit, as ``summary.json`` holds them.
+
+    Parameters
+    ----------
+    table
+        The fit.
+
+    Returns
+    -------
+    dict
+        ``mode``, ``passive``, ``shared``, ``steps``, ``steps_fitted``, ``aic``, ``bic`` (None
+        if not finite), ``seconds``, ``takeover_events`` (kind, time [s], window [s], SE [s])
+        and ``notes``.
+    """
+    def number(x):
+        return None if x is None or not math.isfinite(x) else float(x)
+
+    schedule = table.schedule
+    events = []
+    if schedule is not None:
+        event_se: dict = {}
+        for result in table.results:  # per step, the events its own NLP timed; the best-determined
+            for k, se in result.event_se_s.items():
+                event_se[k] = min(se, event_se.get(k, math.inf))
+        for k, event in enumerate(schedule.events):
+            events.append({"kind": event.kind, "time_s": float(event.time), "window_s": list(map(float, event.window)),
+                           "se_s": number(event_se.get(k))})
+    shared = list(table.results[0].shared) if table.results else []
+    return {"mode": table.mode, "passive": table.passive, "shared": shared, "steps": len(table.results),
+            "steps_fitted": sum(r.success for r in table.results),
+            "aic": number(table.aic), "bic": number(table.bic), "seconds": round(float(table.seconds), 2),
+            "takeover_events": events, "notes": list(table.notes)}

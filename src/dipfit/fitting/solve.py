@@ -342,7 +342,7 @@ def _event_specs(records: list[Record], schedule: ShareSchedule | None, dt: floa
     return tuple(specs), tuple(indices)
 
 
-def _solve_from(problem: Problem, starts: list[np.ndarray], nodes=None, progress=None) -> tuple[Solved, list]:
+def solve_from(problem: Problem, starts: list[np.ndarray], nodes=None, progress=None) -> tuple[Solved, list]:
     """Solve from each start (scaled parameters per step, (n_steps, n_params)); the lowest converged
     cost wins. Returns (best, the converged parameter vectors)."""
     best, converged = None, []
@@ -356,7 +356,7 @@ def _solve_from(problem: Problem, starts: list[np.ndarray], nodes=None, progress
     return best, converged
 
 
-def _shared_index(loop: ClosedLoop, shared) -> tuple[int, ...]:
+def shared_index(loop: ClosedLoop, shared) -> tuple[int, ...]:
     """Indices in the loop's parameter names of the parameters common to all steps: ``shared``
     and a nonlinear passive model's fitted fields."""
     names = loop.parameter_names
@@ -403,7 +403,7 @@ def parameter_bounds(loop: ClosedLoop, bounds: Bounds) -> tuple[np.ndarray, np.n
             np.concatenate([np.asarray(bounds.upper, float), [p.upper for p in extra]]))
 
 
-def _full_start(loop: ClosedLoop, start, n_steps: int) -> np.ndarray:
+def full_start(loop: ClosedLoop, start, n_steps: int) -> np.ndarray:
     """A start (n_steps, n_params) [SI] from one of 8 gains per step (the passive model's own
     fitted fields appended) or of all the loop's parameters."""
     start = np.atleast_2d(np.asarray(start, float))

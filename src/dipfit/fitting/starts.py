@@ -11,7 +11,7 @@ import time
 import numpy as np
 
 from dipfit.controller import GAIN_NAMES, ClosedLoop
-from dipfit.fitting.assess import _agreeing, _assess
+from dipfit.fitting.assess import assess_solution, count_agreeing
 from dipfit.fitting.problem import Bounds
 from dipfit.fitting.results import SUCCESS_STATUSES, FitOptions, FitResult, Flag, Status
 from dipfit.fitting.solve import Problem, parameter_bounds
@@ -83,10 +83,10 @@ def _refit_step(loop: ClosedLoop, step: Step, schedule, bounds: Bounds, options:
         iterations += solved.iterations
         if solved.status not in SUCCESS_STATUSES:
             continue
-        candidate = _assess(problem, solved, 0.0, 1, 1)[0]
+        candidate = assess_solution(problem, solved, 0.0, 1, 1)[0]
         if not candidate.success:
             continue
-        if best.success and _agreeing(best.vector() / p_ref, [candidate.vector() / p_ref], best.se / p_ref):
+        if best.success and count_agreeing(best.vector() / p_ref, [candidate.vector() / p_ref], best.se / p_ref):
             agreeing += 1
             break  # found again from elsewhere: the best solution stands
         if not best.success or candidate.cost < best.cost:
@@ -109,14 +109,14 @@ def _neighbours(results: list[FitResult], k: int) -> list[FitResult | None]:
     return [results[k - 1] if k > 0 else None, results[k + 1] if k + 1 < len(results) else None]
 
 
-def _needing_starts(results: list[FitResult]) -> list[int]:
+def needing_starts(results: list[FitResult]) -> list[int]:
     """The steps that need further starts (``_needs_starts``)."""
     return [k for k in range(len(results)) if _needs_starts(results[k], _neighbours(results, k))]
 
 
-def _with_more_starts(loop, steps, results, schedule, bounds, options, p_ref, progress) -> list[FitResult]:
+def with_more_starts(loop, steps, results, schedule, bounds, options, p_ref, progress) -> list[FitResult]:
     """Re-fit the steps that need it from further starts (_refit_step); keep each step's best."""
-    todo = _needing_starts(results)
+    todo = needing_starts(results)
     if not todo:
         return results
     if progress is not None:

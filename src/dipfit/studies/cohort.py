@@ -13,7 +13,6 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
-import os
 import socket
 import time
 from collections.abc import Callable
@@ -28,6 +27,7 @@ from dipfit._files import read_bytes
 from dipfit.anthropometrics import Body
 from dipfit.controller import ClosedLoop, Gains
 from dipfit.errors import CommandError, DataError, DipfitError, SchedulerError
+from dipfit.io._atomic import staged_folder, write_atomic
 from dipfit.io.files import write_table
 from dipfit.model import DIP
 from dipfit.plots import save
@@ -157,18 +157,9 @@ def result_state(trial_path: str | Path, results: str | Path, saturation: bool =
 
 
 def _write_whole(path: Path, data: bytes) -> None:
-    """``path`` written whole or not at all: hidden temporary file, fsync, rename."""
-    partial = path.with_name(f".{path.name}.{os.getpid()}.part")
-    try:
-        with open(partial, "wb") as handle:
-            handle.write(data)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(partial, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            partial.unlink()
-        raise
+    """``path`` written whole or not at all (``dipfit.io._atomic``), its temporary named ``*.part``
+    so that the next run recognises a killed run's leftover."""
+    write_atomic(path, data, suffix=".part")
 
 
 def fit_subject(trial_path: str | Path, results: str | Path, saturation: bool = False) -> str:
@@ -288,7 +279,7 @@ def study_cohort(out: str | Path, *, trials: str | Path | None = None, quick: bo
     out = Path(out)
     work = out if work is None else Path(work)
     if scheduler is not None and check_scheduler_address(scheduler) is not None:
-        _probe(scheduler)  # before anything is made: a wrong address leaves nothing behind
+        probe_scheduler(scheduler)  # before anything is made: a wrong address leaves nothing behind
     if trials is None:
         trials = work / "trials"
         if not any(trials.glob("*.csv")):
@@ -357,19 +348,10 @@ def _make_complete(folder: Path, make: Callable[[Path], object]) -> None:
     folder.parent.mkdir(parents=True, exist_ok=True)
     for stale in folder.parent.glob(f".{folder.name}.*.partial"):
         shutil.rmtree(stale, ignore_errors=True)
-    partial = folder.with_name(f".{folder.name}.{os.getpid()}.partial")
-    try:
+    if folder.exists() and any(folder.iterdir()):
+        raise DataError(f"{folder}: holds files but no trial CSV; move them, or give the trials with --trials")
+    with staged_folder(folder, suffix=".partial") as partial:
         make(partial)
-        if folder.exists():
-            try:
-                folder.rmdir()
-            except OSError:
-                raise DataError(f"{folder}: holds files but no trial CSV; move them, or give the trials with "
-                                "--trials") from None
-        os.replace(partial, folder)
-    except BaseException:
-        shutil.rmtree(partial, ignore_errors=True)
-        raise
 
 
 def check_scheduler_address(address: str) -> tuple[str, int] | None:
@@ -400,7 +382,7 @@ def check_scheduler_address(address: str) -> tuple[str, int] | None:
     return parts.hostname, port
 
 
-def _probe(address: str) -> None:
+def probe_scheduler(address: str) -> None:
     """Check that a Dask scheduler answers at ``address`` before handing it to dask.
 
     A plain TCP connection first, so that a refused port or an unknown host is one line at once
@@ -410,6 +392,16 @@ def _probe(address: str) -> None:
     timeout covers the connection, not the handshake: a ``python -m http.server`` kept it
     waiting past 40 s with ``timeout=5``). No bytes within ``SCHEDULER_TIMEOUT_S``, or text,
     and it is not a Dask scheduler.
+
+    Parameters
+    ----------
+    address
+        The scheduler's address, ``tcp://host:port`` or ``host:port``.
+
+    Raises
+    ------
+    SchedulerError
+        If nothing answers there, or what answers is not a Dask scheduler.
     """
     host, port = check_scheduler_address(address)
     try:
@@ -570,7 +562,7 @@ def _map_dask(function, tasks, scheduler, jobs, done, lost) -> None:
                 cluster = LocalCluster(n_workers=max(jobs, 1), threads_per_worker=1, dashboard_address=None)
                 client = Client(cluster, timeout=SCHEDULER_TIMEOUT_S)
             else:
-                _probe(scheduler)
+                probe_scheduler(scheduler)
                 try:
                     client = Client(scheduler, timeout=SCHEDULER_TIMEOUT_S)
                 except (OSError, TimeoutError) as exc:
