@@ -128,10 +128,7 @@ def for_terminal(description: str, stream: TextIO | None = None) -> lines | bar:
     Progress
         A [`bar`][dipfit.progress.bar] or [`lines`][dipfit.progress.lines] callback.
     """
-    stream = stream or sys.stderr
-    if getattr(stream, "isatty", lambda: False)():
-        return bar(description, stream)
-    return lines()
+    return watched(description, stream) or lines()
 
 
 def _in_notebook() -> bool:
