@@ -1,4 +1,4 @@
-"""The command line's figures drawn by forked workers (dipfit._drawing) are the files drawn in
+"""The command line's figures drawn by forked workers (dipfit.parallel) are the files drawn in
 one process, and a failed, refused or interrupted run leaves neither files nor processes behind."""
 
 import signal
@@ -64,7 +64,7 @@ def test_a_worker_failure_is_raised_in_the_caller_and_no_worker_outlives_it(tmp_
     missing, unknown = tmp_path / "missing" / "a.png", tmp_path / "b.png"
     code = f"""
 import os, numpy as np
-from dipfit._drawing import Figures
+from dipfit.parallel import Figures
 steps = {{k: np.arange(3.0) for k in ("frequency_hz", "relative_phase_deg", "relative_phase_sd_deg",
          "ankle_ptp_deg", "hip_ptp_deg", "ankle_torque_amp_nm", "hip_torque_amp_nm")}}
 for path, figure in (({str(missing)!r}, "steps_figure"), ({str(unknown)!r}, "nothing")):
@@ -120,7 +120,7 @@ from pathlib import Path
 import numpy as np
 
 from dipfit import Body
-from dipfit._drawing import Figures, can_fork
+from dipfit.parallel import Figures, can_fork_figures
 from dipfit.controller import GAIN_NAMES, Gains
 from dipfit.fitting import FitResult
 
@@ -143,7 +143,7 @@ def made_up(frequency, success, flagged=None):
                      measured=measured, fitted=measured * 0.98)
 
 
-assert can_fork()
+assert can_fork_figures()
 results = [made_up(0.25, True), made_up(0.4, True, "kp_hip"), made_up(0.55, False), made_up(0.6, True),
            made_up(0.65, True)]
 for parallel in (True, False):

@@ -1,4 +1,4 @@
-"""dipfit._forking.fork_map: the plain loop's answers, in order, from forked processes; a child's
+"""dipfit.parallel.fork_map: the plain loop's answers, in order, from forked processes; a child's
 failure raised here; nothing left running; the plain loop where forking is not safe.
 
 The forking cases run in a fresh interpreter: a test session may hold threads of its own (a
@@ -13,7 +13,7 @@ import threading
 import numpy as np
 import pytest
 
-from dipfit._forking import can_fork, fork_map
+from dipfit.parallel import can_fork, fork_map
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="forks on Linux only")
 
@@ -45,7 +45,7 @@ def _run(code: str) -> None:
 def test_the_answers_are_the_plain_loops_in_order_from_this_process_and_a_forked_one(n):
     _run(f'''
 import numpy as np
-from dipfit._forking import can_fork, fork_map
+from dipfit.parallel import can_fork, fork_map
 assert can_fork()
 rng = np.random.default_rng({n})
 arrays = [rng.normal(size=(50, 3)) for _ in range({n})]
@@ -64,7 +64,7 @@ print("passed")
 
 def test_a_childs_failure_is_raised_here_and_no_child_outlives_it():
     _run('''
-from dipfit._forking import fork_map
+from dipfit.parallel import fork_map
 
 def work(k):
     if k == 3:
@@ -105,7 +105,7 @@ def test_with_another_thread_running_the_plain_loop_runs_here():
 def test_background_runs_in_another_process_and_gives_its_answer_or_its_error():
     _run('''
 import time
-from dipfit._forking import background
+from dipfit.parallel import background
 
 with background(lambda: (os.getpid(), sum(range(10)))) as job:
     assert job is not None
@@ -140,7 +140,7 @@ def test_an_interrupt_while_waiting_for_the_background_child_kills_it_at_once():
     # Terminated) came out only when the child had run its whole half of the chain.
     _run('''
 import signal, time
-from dipfit._forking import background
+from dipfit.parallel import background
 
 class Stop(KeyboardInterrupt):
     pass
@@ -164,7 +164,7 @@ print("passed")
 
 
 def test_background_yields_none_where_it_cannot_fork():
-    from dipfit._forking import background
+    from dipfit.parallel import background
 
     with another_thread(), background(lambda: 1) as job:
         assert job is None
@@ -229,11 +229,11 @@ def test_the_chain_splits_into_equal_work_after_the_first_parts_head_start():
 def test_a_cohorts_joblib_workers_fork_within_their_share_of_the_cores():
     # Two joblib workers on a 2-core machine each get one core: their fits run the per-step chain
     # as one and the profile checks in a plain loop, instead of four processes on two cores.
-    from dipfit import _forking
-    from dipfit.studies.cohort import map_tasks
+    from dipfit import parallel as _forking
+    from dipfit.parallel import run_tasks
 
     cores = _forking.processes()
-    assert map_tasks(_forking.processes, [(), (), ()], jobs=2) == [max(1, cores // 2)] * 3
+    assert run_tasks(_forking.processes, [(), (), ()], jobs=2) == [max(1, cores // 2)] * 3
     assert _forking.in_share_of(1, _forking.processes) == 1 and _forking.processes() == cores
 
     def no_child() -> bool:
@@ -247,7 +247,7 @@ def test_a_cohorts_joblib_workers_fork_within_their_share_of_the_cores():
 def test_weighted_shares_balance_the_cost():
     # The largest item first to the least loaded share: one long step and many short ones split
     # evenly, where every other item would give one share most of the work.
-    from dipfit._forking import _shares
+    from dipfit.parallel import _shares
 
     weights = [10000, 6667, 5000, 4000, 3333, 2857, 2500, 2222, 2000, 1818, 1667, 1538]
     even = [sum(weights[i] for i in share) for share in _shares(len(weights), 2, None)]
@@ -255,3 +255,17 @@ def test_weighted_shares_balance_the_cost():
     assert sorted(i for share in _shares(len(weights), 2, weights) for i in share) == list(range(12))
     assert max(balanced) - min(balanced) <= min(weights) < max(even) - min(even)
     assert _shares(5, 2, None) == [[0, 2, 4], [1, 3]]
+
+
+def test_the_old_private_modules_are_the_parallel_modules_names():
+    # dipfit._forking and dipfit._drawing moved into dipfit.parallel; code importing them gets the
+    # same objects (one share of the cores, one thread rule), and studies.cohort's runner names.
+    from dipfit import _drawing, _forking, parallel
+    from dipfit.studies import cohort, map_tasks
+
+    for name in _forking.__all__:
+        assert getattr(_forking, name) is getattr(parallel, name), name
+    assert _drawing.Figures is parallel.Figures and _drawing.can_fork is parallel.can_fork_figures
+    assert map_tasks is cohort.map_tasks is parallel.run_tasks
+    assert cohort.check_scheduler_address is parallel.check_scheduler_address
+    assert cohort.probe_scheduler is parallel.probe_scheduler

@@ -208,6 +208,9 @@ STAGES = (
     ("dipfit.model",),
     ("dipfit.controller",),
     ("dipfit.protocols",),
+    # Forks, figure workers and task runners: below everything that runs work side by side; a
+    # figure worker decodes a result's protocol (and imports plots, which anyone may).
+    ("dipfit.parallel",),
     ("dipfit.integrate",),
     ("dipfit.simulation",),
     ("dipfit.metrics",),

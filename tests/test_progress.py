@@ -38,7 +38,7 @@ def test_the_command_line_draws_bars_on_terminals_only():
 
 def test_the_commands_bar_on_a_terminal_starts_no_thread():
     """tqdm's monitor thread would stop a fit's profile checks and figures from being forked
-    (dipfit._forking, dipfit._drawing fork only with one Python thread)."""
+    (dipfit.parallel forks only with one Python thread)."""
     import subprocess
     import sys
 

@@ -624,7 +624,7 @@ def test_a_result_fitted_with_the_other_saturation_setting_is_recomputed(finishe
 @pytest.mark.parametrize("address", ["foo:bar", "127.0.0.1:8786", "http://127.0.0.1:8786", "tcp://127.0.0.1",
                                      "tcp://:8786", "tcp://127.0.0.1:99999", "tcp://127.0.0.1:8786/x"])
 def test_scheduler_addresses_that_are_not_tcp_host_port_are_refused(address):
-    from dipfit.studies.cohort import check_scheduler_address
+    from dipfit.parallel import check_scheduler_address
 
     with pytest.raises(DipfitError, match="--scheduler"):
         check_scheduler_address(address)
@@ -666,9 +666,10 @@ def cohort_trials(tmp_path):
 
 def test_a_refused_port_a_web_server_and_another_service_are_one_line_at_once(tmp_path, cohort_trials, monkeypatch):
     # The issue: --scheduler pointed at a web server printed nothing for minutes.
+    from dipfit import parallel
     from dipfit.studies import cohort
 
-    monkeypatch.setattr(cohort, "SCHEDULER_TIMEOUT_S", 1.0)
+    monkeypatch.setattr(parallel, "SCHEDULER_TIMEOUT_S", 1.0)
     cases = [(f"tcp://127.0.0.1:{free_port()}", "connection refused")]
     with serving(http.server.SimpleHTTPRequestHandler) as web, serving(Banner) as ssh:
         cases += [(web, "sent no Dask handshake within 1 s"), (ssh, "it says 'SSH-2.0-OpenSSH_9.6'")]
@@ -699,14 +700,15 @@ def scheduler():
 
 def test_a_scheduler_without_workers_or_lost_mid_run_is_one_line_naming_it(tmp_path, cohort_trials, scheduler,
                                                                            monkeypatch):
+    from dipfit import parallel
     from dipfit.studies import cohort
 
-    monkeypatch.setattr(cohort, "NO_WORKER_TIMEOUT_S", 2.0)
-    monkeypatch.setattr(cohort, "POLL_S", 0.5)
+    monkeypatch.setattr(parallel, "NO_WORKER_TIMEOUT_S", 2.0)
+    monkeypatch.setattr(parallel, "POLL_S", 0.5)
     process, address = scheduler
     with pytest.raises(SchedulerError, match=rf"--scheduler {address}: the scheduler has had no worker for 2 s"):
         cohort.study_cohort(tmp_path / "a", trials=cohort_trials, scheduler=address, progress=silent)
-    monkeypatch.setattr(cohort, "NO_WORKER_TIMEOUT_S", 600.0)
+    monkeypatch.setattr(parallel, "NO_WORKER_TIMEOUT_S", 600.0)
     threading.Timer(3.0, process.kill).start()  # the scheduler dies while the fits wait for it
     start = time.monotonic()
     with pytest.raises(SchedulerError) as info:

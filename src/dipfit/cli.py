@@ -164,7 +164,7 @@ def _simulate_command(args: argparse.Namespace) -> int:
     try:
         import numpy  # noqa: F401  (imported once, for this process and the figure worker)
 
-        from dipfit._drawing import Figures
+        from dipfit.parallel import Figures
 
         # The figure worker forks now, so that it imports matplotlib while this process imports
         # CasADi and simulates (it is killed if the run fails before it is handed over).
@@ -270,7 +270,7 @@ def _study_command(args: argparse.Namespace) -> int:
     from dipfit.studies import STUDIES
 
     if args.name == "cohort":
-        from dipfit.studies.cohort import check_scheduler_address
+        from dipfit.parallel import check_scheduler_address
 
         if args.scheduler is not None:
             check_scheduler_address(args.scheduler)
@@ -303,7 +303,7 @@ def _study_command(args: argparse.Namespace) -> int:
         if args.scheduler and args.name != "coupling":
             raise CommandError("--scheduler applies to the cohort and coupling studies only")
         if args.scheduler is not None:
-            from dipfit.studies.cohort import check_scheduler_address
+            from dipfit.parallel import check_scheduler_address
 
             check_scheduler_address(args.scheduler)  # before anything is made
         options = {"jobs": args.jobs} if args.name in ("sensitivity", "bodies", "coupling") else {}

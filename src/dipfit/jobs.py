@@ -11,13 +11,13 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from dipfit import datasets
-from dipfit._drawing import Figures
 from dipfit.analysis import analyze, chirp_transition, simulation_step_columns
 from dipfit.anthropometrics import Body
 from dipfit.controller import ClosedLoop, Gains
 from dipfit.io.files import write_table
 from dipfit.metrics import hysteresis_width, relative_phase, transition_frequency
 from dipfit.model import DIP
+from dipfit.parallel import Figures
 from dipfit.progress import Progress, lines
 from dipfit.protocols import protocol_by_name
 from dipfit.simulation import simulate
@@ -73,9 +73,9 @@ def run_simulation(
     loop : ClosedLoop, optional
         A loop to simulate as it is; ``gains``, ``saturation``, ``strategy`` and ``bos`` then
         do not build it (the summary still records ``saturation`` and ``strategy`` as given).
-    figures : dipfit._drawing.Figures, optional
+    figures : dipfit.parallel.Figures, optional
         Where the figures are drawn: ``dipfit simulate`` passes the forked workers it started
-        before its imports (``dipfit._drawing``), which draw them while the
+        before its imports (``dipfit.parallel``), which draw them while the
         tables are written; closed (every figure written) before this returns. Default: drawn
         in this process. The files are the same.
 

@@ -38,7 +38,6 @@ from dataclasses import replace
 
 import numpy as np
 
-from dipfit._forking import background
 from dipfit._names import PASSIVE
 from dipfit.controller import ClosedLoop, Gains, GivenShare, Takeover
 from dipfit.controller.passive import passive_by_name
@@ -73,6 +72,7 @@ from dipfit.fitting.starts import needing_starts, with_more_starts
 from dipfit.fitting.statistics import information_criteria
 from dipfit.limits import require_fit_memory
 from dipfit.model import DIP
+from dipfit.parallel import background
 from dipfit.progress import Progress, watched
 from dipfit.records import Record, ShareSchedule, Step
 

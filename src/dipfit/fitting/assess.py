@@ -16,7 +16,6 @@ import casadi as ca
 import numpy as np
 
 from dipfit._compile import evaluate
-from dipfit._forking import fork_map
 from dipfit.controller import ClosedLoop, Gains
 from dipfit.fitting import nlp
 from dipfit.fitting.results import IPOPT_STATUS, SUCCESS_STATUSES, FitResult, Flag, Status
@@ -33,6 +32,7 @@ from dipfit.fitting.statistics import (
     profile_check,
 )
 from dipfit.integrate import STIFFNESS_STRIDE_S, stiff_mode
+from dipfit.parallel import fork_map
 from dipfit.records import Record, Step
 
 __all__: list[str] = []
@@ -251,7 +251,7 @@ def profile_checked(loop: ClosedLoop, step: Step, result: FitResult, *, x0_free:
 def profile_checked_all(loop: ClosedLoop, steps: list[Step], results: list[FitResult],
                          x0_free: list[bool]) -> list[FitResult]:
     """``profile_checked`` of every step, shared by this
-    process and forked ones (one a core, ``dipfit._forking``), balanced by the
+    process and forked ones (one a core, ``dipfit.parallel``), balanced by the
     steps' samples: the steps' checks are independent."""
     outcomes = fork_map(lambda job: _profile_outcome(loop, *job),
                         [(step, r, free) for step, r, free in zip(steps, results, x0_free, strict=True)],

@@ -443,7 +443,7 @@ FIT_FILES = ("gains.csv", "correlations.csv", "gains.png", "summary.json")
 def write_fit_files(table: GainTable, out: str | Path) -> Path:
     """Write gains.csv, correlations.csv, the figures and summary.json of a fit into ``out``.
 
-    The step figures are drawn by forked processes (``dipfit._drawing``, where it is safe) while
+    The step figures are drawn by forked processes (``dipfit.parallel``, where it is safe) while
     this process writes the tables and draws the gains (benchmarks/bench_fit.py: the 12 step
     figures 4.2 s so, 5.8 s in one process). ``out`` is written into directly: give it a staging
     folder (``dipfit.io.output_folder``) for an all-or-nothing result, as ``GainTable.save`` does.
@@ -460,8 +460,8 @@ def write_fit_files(table: GainTable, out: str | Path) -> Path:
     Path
         ``out``.
     """
-    from dipfit._drawing import Figures
     from dipfit.io.files import write_table
+    from dipfit.parallel import Figures
     from dipfit.plots import gains_figure, save
 
     out = Path(out)

@@ -1,7 +1,7 @@
 """The starts policy: which steps get further starts (failed, on a bound, or apart from both
 neighbours), which starts (both neighbours' estimates, the body's defaults and space-filling
 points within the bounds), and the refits from them, in turn or on joblib workers
-(``FitOptions.jobs``); the lowest converged cost wins.
+(``FitOptions.jobs``, [`dipfit.parallel.run_tasks`][dipfit.parallel.run_tasks]); the lowest converged cost wins.
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ from dipfit.fitting.assess import assess_solution, count_agreeing
 from dipfit.fitting.problem import Bounds
 from dipfit.fitting.results import SUCCESS_STATUSES, FitOptions, FitResult, Flag, Status
 from dipfit.fitting.solve import Problem, parameter_bounds
+from dipfit.parallel import run_tasks
 from dipfit.progress import Progress
 from dipfit.records import Record, Step
 
@@ -128,12 +129,9 @@ def with_more_starts(loop, steps, results, schedule, bounds, options, p_ref, pro
                                      options, k)
         jobs.append((steps[k], results[k], candidates))
     if options.jobs > 1:
-        from joblib import Parallel, delayed
-
         described = loop.to_dict()
-        redone = Parallel(n_jobs=options.jobs)(
-            delayed(_refit_job)((described, step, schedule, bounds, options, p_ref, current, candidates))
-            for step, current, candidates in jobs)
+        redone = run_tasks(_refit_job, [((described, step, schedule, bounds, options, p_ref, current, candidates),)
+                                        for step, current, candidates in jobs], jobs=options.jobs)
     else:
         redone = []
         for number, (step, current, candidates) in enumerate(jobs, start=1):

@@ -23,6 +23,7 @@ from dipfit.controller import ClosedLoop
 from dipfit.io.files import write_table
 from dipfit.metrics import transition_frequency
 from dipfit.model import DIP
+from dipfit.parallel import run_tasks
 from dipfit.plots import save
 from dipfit.progress import Progress, lines
 from dipfit.protocols import PAPER_FREQUENCIES, chirp, stepped
@@ -223,14 +224,12 @@ def study_bodies(out: str | Path, *, quick: bool = False, jobs: int = 1,
         [`evaluate_body`][dipfit.studies.bodies.evaluate_body]'s row).
     """
     progress = progress or lines()
-    from joblib import Parallel, delayed
-
     out = Path(out)
     specs = PANEL[:3] if quick else PANEL
     progress(0, 0, f"{len(specs)} bodies on {jobs} worker(s): stepped to 0.9 Hz and both chirps, with and without "
              "the saturation, and the strict readings")
     if jobs > 1:
-        results = Parallel(n_jobs=jobs)(delayed(_evaluate_spec)(spec) for spec in specs)
+        results = run_tasks(_evaluate_spec, [(spec,) for spec in specs], jobs=jobs)
     else:
         results = []
         for k, spec in enumerate(specs, start=1):

@@ -13,11 +13,8 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
-import socket
-import time
 from collections.abc import Callable
 from pathlib import Path
-from urllib.parse import urlsplit
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -30,6 +27,9 @@ from dipfit.errors import CommandError, DataError, DipfitError, SchedulerError
 from dipfit.io._atomic import staged_folder, write_atomic
 from dipfit.io.files import write_table
 from dipfit.model import DIP
+from dipfit.parallel import check_scheduler, run_tasks
+from dipfit.parallel import check_scheduler_address as check_scheduler_address  # moved; importable here still
+from dipfit.parallel import probe_scheduler as probe_scheduler
 from dipfit.plots import save
 from dipfit.progress import Progress, lines
 from dipfit.protocols import stepped
@@ -86,12 +86,6 @@ def make_synthetic_cohort(folder: str | Path, n: int = 5, *, seed: int = 0, freq
 
 #: Suffix of a fit's completion record in ``fits/``.
 RECORD_SUFFIX = ".done.json"
-#: Seconds to wait for a Dask scheduler to accept the connection and answer its handshake.
-SCHEDULER_TIMEOUT_S = 10.0
-#: Seconds a Dask scheduler may go without any worker before the run is given up.
-NO_WORKER_TIMEOUT_S = 60.0
-#: Seconds between checks of the cluster while waiting for fits.
-POLL_S = 2.0
 
 
 def _digest(*chunks: bytes) -> str:
@@ -278,8 +272,7 @@ def study_cohort(out: str | Path, *, trials: str | Path | None = None, quick: bo
     progress = progress or lines()
     out = Path(out)
     work = out if work is None else Path(work)
-    if scheduler is not None and check_scheduler_address(scheduler) is not None:
-        probe_scheduler(scheduler)  # before anything is made: a wrong address leaves nothing behind
+    check_scheduler(scheduler)  # before anything is made: a wrong address leaves nothing behind
     if trials is None:
         trials = work / "trials"
         if not any(trials.glob("*.csv")):
@@ -354,103 +347,6 @@ def _make_complete(folder: Path, make: Callable[[Path], object]) -> None:
         make(partial)
 
 
-def check_scheduler_address(address: str) -> tuple[str, int] | None:
-    """Refuse a ``--scheduler`` that is not ``tcp://HOST:PORT`` (or "local").
-
-    Parameters
-    ----------
-    address
-        The address given.
-
-    Returns
-    -------
-    (str, int) or None
-        (host, port), or None for "local".
-    """
-    if address == "local":
-        return None
-    fix = "give tcp://HOST:PORT as `dask scheduler` prints it (e.g. tcp://127.0.0.1:8786), or 'local'"
-    parts = urlsplit(address)
-    if parts.scheme != "tcp" or not parts.hostname or parts.path not in ("", "/") or parts.query:
-        raise CommandError(f"--scheduler {address!r}: not a Dask scheduler address; {fix}")
-    try:
-        port = parts.port
-    except ValueError:
-        port = None
-    if not port:
-        raise CommandError(f"--scheduler {address!r}: no valid port (1-65535); {fix}")
-    return parts.hostname, port
-
-
-def probe_scheduler(address: str) -> None:
-    """Check that a Dask scheduler answers at ``address`` before handing it to dask.
-
-    A plain TCP connection first, so that a refused port or an unknown host is one line at once
-    rather than retries until the Dask timeout. Then the handshake: a Dask scheduler sends its
-    handshake frames as soon as it accepts a connection (measured: within 10 us), whereas a web
-    server waits for a request, and ``Client(address, timeout=...)`` then waits for ever (the
-    timeout covers the connection, not the handshake: a ``python -m http.server`` kept it
-    waiting past 40 s with ``timeout=5``). No bytes within ``SCHEDULER_TIMEOUT_S``, or text,
-    and it is not a Dask scheduler.
-
-    Parameters
-    ----------
-    address
-        The scheduler's address, ``tcp://host:port`` or ``host:port``.
-
-    Raises
-    ------
-    SchedulerError
-        If nothing answers there, or what answers is not a Dask scheduler.
-    """
-    host, port = check_scheduler_address(address)
-    try:
-        connection = socket.create_connection((host, port), timeout=SCHEDULER_TIMEOUT_S)
-    except socket.gaierror:
-        raise SchedulerError(f"--scheduler {address}: the host {host!r} is not known; check the address") from None
-    except OSError as exc:
-        what = ("connection refused: nothing listens there" if isinstance(exc, ConnectionRefusedError)
-                else f"no answer within {SCHEDULER_TIMEOUT_S:g} s" if isinstance(exc, TimeoutError)
-                else exc.strerror or str(exc))
-        raise SchedulerError(f"--scheduler {address}: {what}; start a scheduler there (`dask scheduler`) "
-                             "or use --scheduler local") from None
-    with connection:
-        try:
-            first = connection.recv(256)
-        except TimeoutError:
-            first = None
-        except OSError:
-            first = b""
-    if first is None:
-        raise SchedulerError(f"--scheduler {address}: something listens there but sent no Dask handshake within "
-                             f"{SCHEDULER_TIMEOUT_S:g} s (a web server?); give the address `dask scheduler` prints")
-    if not first:
-        raise SchedulerError(f"--scheduler {address}: the connection was closed at once; not a Dask scheduler, "
-                             "or one refusing this client; check the address")
-    text = first[:40].decode("ascii", "replace").strip()
-    if first[:40].isascii() and text.isprintable():  # a banner, as SSH, SMTP or FTP servers send
-        raise SchedulerError(f"--scheduler {address}: not a Dask scheduler (it says {text!r}); give the "
-                             "address `dask scheduler` prints")
-
-
-@contextlib.contextmanager
-def _quiet_dask():
-    """Dask's own log lines off (a lost connection is logged as a traceback): dipfit says it in one."""
-    import logging
-
-    names = ["distributed", "tornado", "asyncio"]
-    names += [n for n in logging.Logger.manager.loggerDict if n.startswith(("distributed.", "tornado."))]
-    loggers = [logging.getLogger(name) for name in names]
-    levels = [logger.level for logger in loggers]
-    for logger in loggers:
-        logger.setLevel(logging.CRITICAL + 1)
-    try:
-        yield
-    finally:
-        for logger, level in zip(loggers, levels, strict=True):
-            logger.setLevel(level)
-
-
 def _run_all(paths, results, *, saturation, jobs, scheduler, progress) -> list[str]:
     total = len(paths)
     states, todo = [], []
@@ -480,144 +376,9 @@ def _run_all(paths, results, *, saturation, jobs, scheduler, progress) -> list[s
 
     # Absolute paths: a worker started elsewhere must write where this process reads.
     tasks = [(str(p.resolve()), str(results.resolve()), saturation) for p in todo]
-    map_tasks(fit_subject, tasks, jobs=jobs, scheduler=scheduler, on_result=finished, lost=lost)
+    run_tasks(fit_subject, tasks, jobs=jobs, scheduler=scheduler, on_result=finished, lost=lost)
     return states
 
 
-def map_tasks(function: Callable, tasks: list[tuple], *, jobs: int = 1, scheduler: str | None = None,
-              on_result: Callable[[int, object], None] | None = None,
-              lost: Callable[[str], SchedulerError] | None = None) -> list:
-    """``function(*task)`` for every task: in this process, on joblib workers or on a Dask cluster.
-
-    Parameters
-    ----------
-    function : callable
-        A module-level function (workers import it); its arguments and result must pickle.
-    tasks : list of tuple
-        The argument tuples.
-    jobs : int, optional
-        joblib worker processes (default 1: in this process), or the workers of
-        ``scheduler="local"``.
-    scheduler : str or None, optional
-        ``tcp://HOST:PORT`` of a Dask scheduler, or ``"local"`` (a cluster of ``jobs`` workers
-        on this machine); None (default) uses joblib.
-    on_result : callable, optional
-        ``on_result(k, result)`` as task k finishes (progress, a result file).
-    lost : callable, optional
-        ``lost(what) -> SchedulerError``: the error for a dead worker or a lost scheduler (what
-        was lost, in words); default a SchedulerError of ``what`` alone.
-
-    Returns
-    -------
-    list
-        The results, in the order of ``tasks``.
-
-    Raises
-    ------
-    SchedulerError
-        If a worker dies, or the Dask scheduler cannot be reached, loses its workers or its
-        connection (one line, from ``lost``).
-    """
-    lost = lost or SchedulerError
-    results: list = [None] * len(tasks)
-
-    def done(k: int, value) -> None:
-        results[k] = value
-        if on_result is not None:
-            on_result(k, value)
-
-    if scheduler is not None:
-        _map_dask(function, tasks, scheduler, jobs, done, lost)
-    elif jobs == 1:
-        for k, task in enumerate(tasks):
-            done(k, function(*task))
-    else:
-        from joblib import Parallel, delayed
-        from joblib.externals.loky.process_executor import TerminatedWorkerError
-
-        from dipfit._forking import in_share_of, processes
-
-        share = max(1, processes() // jobs)  # each worker's forks keep to its share of the cores
-        try:
-            for k, value in enumerate(Parallel(n_jobs=jobs, return_as="generator")(
-                    delayed(in_share_of)(share, function, *task) for task in tasks)):
-                done(k, value)
-        except TerminatedWorkerError:
-            raise lost(f"--jobs {jobs}: a worker process died (killed, or out of memory?)") from None
-    return results
-
-
-def _map_dask(function, tasks, scheduler, jobs, done, lost) -> None:
-    from dask.distributed import Client, LocalCluster, wait
-
-    name = "--scheduler local" if scheduler == "local" else f"--scheduler {scheduler}"
-
-    def error(what: str) -> SchedulerError:
-        return lost(f"{name}: {what}")
-
-    with _quiet_dask():
-        cluster = client = None
-        try:
-            if scheduler == "local":
-                cluster = LocalCluster(n_workers=max(jobs, 1), threads_per_worker=1, dashboard_address=None)
-                client = Client(cluster, timeout=SCHEDULER_TIMEOUT_S)
-            else:
-                probe_scheduler(scheduler)
-                try:
-                    client = Client(scheduler, timeout=SCHEDULER_TIMEOUT_S)
-                except (OSError, TimeoutError) as exc:
-                    raise SchedulerError(f"{name}: no Dask scheduler answered within {SCHEDULER_TIMEOUT_S:g} s "
-                                         f"({type(exc).__name__}: a web server or another service listens "
-                                         "there?); give the address `dask scheduler` prints") from None
-            futures = {client.submit(function, *task, pure=False): k for k, task in enumerate(tasks)}
-            pending, idle_since = set(futures), None
-            while pending:
-                try:
-                    finished, pending = wait(list(pending), timeout=POLL_S, return_when="FIRST_COMPLETED")
-                    pending = set(pending)
-                except TimeoutError:
-                    finished = set()
-                for future in finished:
-                    if future.status == "finished":
-                        done(futures[future], future.result())
-                    elif future.status == "error":
-                        future.result()  # the task's own exception: re-raised as it is
-                    else:
-                        raise error(f"the connection to the scheduler was lost ({future.status})")
-                if finished or not pending:
-                    continue
-                if client.status not in ("running", "connecting"):
-                    raise error("the connection to the scheduler was lost")
-                try:
-                    workers = client.scheduler_info().get("workers", {})
-                except (OSError, TimeoutError) as exc:
-                    raise error(f"the scheduler does not answer ({type(exc).__name__})") from None
-                if workers:
-                    idle_since = None
-                elif idle_since is None:
-                    idle_since = time.monotonic()
-                elif time.monotonic() - idle_since > NO_WORKER_TIMEOUT_S:
-                    raise error(f"the scheduler has had no worker for {NO_WORKER_TIMEOUT_S:g} s; start workers "
-                                f"(`dask worker {scheduler}`)")
-        except SchedulerError:
-            raise
-        except (OSError, TimeoutError) as exc:
-            raise error(f"the connection to the scheduler failed ({type(exc).__name__}: {exc})") from None
-        except Exception as exc:
-            from concurrent.futures import CancelledError
-
-            from distributed.scheduler import KilledWorker
-
-            if isinstance(exc, KilledWorker):
-                raise error(f"the workers died on a task ({exc})") from None
-            if isinstance(exc, CancelledError):
-                raise error(f"the connection to the scheduler was lost, its tasks cancelled ({type(exc).__name__})"
-                            ) from None
-            raise
-        finally:
-            if client is not None:
-                with contextlib.suppress(Exception):
-                    client.close(timeout=5)
-            if cluster is not None:
-                with contextlib.suppress(Exception):
-                    cluster.close(timeout=5)
+#: [`dipfit.parallel.run_tasks`][dipfit.parallel.run_tasks], by its earlier name.
+map_tasks = run_tasks

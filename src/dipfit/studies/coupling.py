@@ -45,11 +45,11 @@ from dipfit.controller.passive import CubicPassive, LinearPassive, Passive, Rien
 from dipfit.errors import ControllerError
 from dipfit.io.files import write_table
 from dipfit.model import DIP
+from dipfit.parallel import check_scheduler, run_tasks
 from dipfit.plots import save
 from dipfit.progress import Progress, lines
 from dipfit.protocols import stepped
 from dipfit.simulation import simulate
-from dipfit.studies.cohort import check_scheduler_address, map_tasks, probe_scheduler
 
 __all__ = ["CANDIDATES", "FAMILIES", "Twin", "choose", "fit_candidate", "make_twins", "study_coupling"]
 
@@ -336,8 +336,7 @@ def study_coupling(out: str | Path, *, quick: bool = False, twins: int | None = 
     SchedulerError
         If a worker dies or the scheduler is lost.
     """
-    if scheduler is not None and check_scheduler_address(scheduler) is not None:
-        probe_scheduler(scheduler)  # before any twin is simulated: a wrong address costs nothing
+    check_scheduler(scheduler)  # before any twin is simulated: a wrong address costs nothing
     progress = progress or lines()
     out = Path(out)
     (out / "twins").mkdir(parents=True, exist_ok=True)
@@ -363,7 +362,7 @@ def study_coupling(out: str | Path, *, quick: bool = False, twins: int | None = 
         progress(len(finished), len(tasks), f"{labels[k]}: {result['white_steps']} of {len(result['rows'])} steps "
                                             f"white, {result['seconds']:.0f} s")
 
-    results = map_tasks(fit_candidate, tasks, jobs=jobs, scheduler=scheduler, on_result=report)
+    results = run_tasks(fit_candidate, tasks, jobs=jobs, scheduler=scheduler, on_result=report)
 
     selection, steps, drift = [], [], []
     trials = [(twin.family, twin.name, twin) for twin in made] + ([("reference", "reference subject", None)]

@@ -13,6 +13,7 @@ from dipfit.anthropometrics import Body
 from dipfit.controller import DEFAULT_GAINS, ClosedLoop, Gains
 from dipfit.io import write_table
 from dipfit.model import DIP
+from dipfit.parallel import run_tasks
 from dipfit.plots import save
 from dipfit.progress import Progress, lines
 from dipfit.protocols import chirp, stepped
@@ -59,8 +60,6 @@ def study_sensitivity(out: str | Path, *, quick: bool = False, jobs: int = 1,
         transition_stepped_hz, transition_up_hz, transition_down_hz, hysteresis_width_hz, fell.
     """
     progress = progress or lines()
-    from joblib import Parallel, delayed
-
     out = Path(out)
     ankle = (800.0, 1000.0) if quick else (700.0, 800.0, 900.0, 1000.0, 1100.0, 1200.0)
     hip = (200.0, 400.0) if quick else (150.0, 225.0, 300.0, 375.0, 450.0)
@@ -68,7 +67,7 @@ def study_sensitivity(out: str | Path, *, quick: bool = False, jobs: int = 1,
     shares = [grid[k::jobs] for k in range(jobs)] if jobs > 1 else [grid]
     progress(0, 0, f"{len(grid)} stiffness points on {len(shares)} worker(s)")
     if jobs > 1:
-        parts = Parallel(n_jobs=jobs)(delayed(_stiffness_rows)(share) for share in shares)
+        parts = run_tasks(_stiffness_rows, [(share,) for share in shares], jobs=jobs)
     else:
         parts = [_stiffness_rows(grid)]
     rows = sorted((row for part in parts for row in part), key=lambda r: (r["stiffness_ankle"], r["stiffness_hip"]))
