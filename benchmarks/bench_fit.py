@@ -14,8 +14,8 @@ Printed, nothing asserted; medians where repeated:
    end to end, and its whole-trial NLP alone (from the body's defaults, as the fit first solves
    it). Target: at most 15 s. Its ratio to a fixed workload of the same kinds
    (``host_reference``) compares between runs of a drifting host. Then that NLP's twelve profile
-   checks one after the other against forked (``dipfit._forking``), and its twelve step figures
-   drawn in this process against the figure workers (``dipfit._drawing``), with their ratios.
+   checks one after the other against forked (``dipfit.parallel``), and its twelve step figures
+   drawn in this process against the figure workers (``dipfit.parallel.Figures``), with their ratios.
 4. ``--baseline``: one 0.4 Hz step of the same twin fitted by scipy's ``least_squares`` over a
    ``solve_ivp`` single shooting (RK45, rtol 1e-8) of the same loop, 12 unknowns, the same start,
    against dipfit's per-step fit: both times, their ratio and the parameter differences (minutes).
@@ -157,8 +157,6 @@ def main() -> None:
         fit(twin, steps=[0.1, 0.15], saturation=False, mode="whole-trial")  # warm-up
         t_whole, table = timed(lambda: fit(twin, saturation=False, mode="whole-trial"))
         ok = sum(r.success for r in table.results)
-        from dipfit._drawing import Figures
-        from dipfit._forking import processes
         from dipfit.fitting import Record
         from dipfit.fitting.api import (
             WHOLE_FIRST_ITERATIONS,
@@ -168,6 +166,7 @@ def main() -> None:
             profile_checked_all,
             replace_options,
         )
+        from dipfit.parallel import Figures, processes
 
         steps = twin.fit_steps()
         options = FitOptions()
@@ -187,7 +186,7 @@ def main() -> None:
         t_forked, forked = timed(lambda: profile_checked_all(loop, steps, unchecked, free))
         same = all(np.array_equal(a.se, b.se) and a.flags == b.flags for a, b in zip(serial, forked, strict=True))
         print(f"   its profile checks (12 steps): one after the other {t_serial:.1f} s, forked "
-              f"(dipfit._forking, {processes()} processes) {t_forked:.1f} s, ratio {t_serial / t_forked:.2f}; "
+              f"(dipfit.parallel, {processes()} processes) {t_forked:.1f} s, ratio {t_serial / t_forked:.2f}; "
               f"the same answers: {same}")
         with tempfile.TemporaryDirectory() as pictures:
             def figures(parallel: bool) -> None:

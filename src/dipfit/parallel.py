@@ -27,9 +27,7 @@ command line, the jobs, the fits and the studies only call this module:
   [`probe_scheduler`][dipfit.parallel.probe_scheduler]) and a lost worker or scheduler as one
   line (a [`SchedulerError`][dipfit.errors.SchedulerError]).
 
-The figure workers
-------------------
-Importing matplotlib and drawing a figure take about as long as a stepped simulation and its
+**The figure workers.** Importing matplotlib and drawing a figure take about as long as a stepped simulation and its
 tables (``dipfit simulate``: 0.5 s of imports and 0.3-0.4 s a figure, against 0.4 s of
 simulation and 0.15 s of CSV). A ``Figures`` opened with
 ``parallel=True`` forks a worker that imports ``dipfit.plots`` while the caller simulates; each
