@@ -222,6 +222,11 @@ def study_bodies(out: str | Path, *, quick: bool = False, jobs: int = 1,
     pandas.DataFrame
         ``bodies.csv``: a row per body (body, table, sex, then the columns of
         [`evaluate_body`][dipfit.studies.bodies.evaluate_body]'s row).
+
+    Raises
+    ------
+    SchedulerError
+        If a worker process dies (``jobs`` > 1).
     """
     progress = progress or lines()
     out = Path(out)

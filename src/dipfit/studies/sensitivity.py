@@ -58,6 +58,11 @@ def study_sensitivity(out: str | Path, *, quick: bool = False, jobs: int = 1,
     pandas.DataFrame
         ``sensitivity.csv``: a row per grid point, stiffness_ankle, stiffness_hip [N m/rad],
         transition_stepped_hz, transition_up_hz, transition_down_hz, hysteresis_width_hz, fell.
+
+    Raises
+    ------
+    SchedulerError
+        If a worker process dies (``jobs`` > 1).
     """
     progress = progress or lines()
     out = Path(out)
