@@ -116,12 +116,18 @@ _share: int | None = None
 
 
 def processes() -> int:
-    """The cores this process may run on (its share of them in a pool's worker)."""
+    """The cores this process may run on (its share of them in a pool's worker).
+
+    Returns
+    -------
+    int
+        At least 1.
+    """
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
     return cores if _share is None else max(1, min(cores, _share))
 
 
-def in_share_of(cores: int, function: Callable, *args):
+def in_share_of(cores: int, function: Callable, *args) -> object:
     """``function(*args)`` with this process's forks held to ``cores`` cores.
 
     For a pool's worker, one of several on a machine: a cohort's ``--jobs 2`` on two cores ran
@@ -148,7 +154,12 @@ def in_share_of(cores: int, function: Callable, *args):
 
 
 def can_fork() -> bool:
-    """Whether work can be forked here: Linux, fork available, no other Python thread running."""
+    """Whether work can be forked here: Linux, fork available, no other Python thread running.
+
+    Returns
+    -------
+    bool
+    """
     return sys.platform.startswith("linux") and hasattr(os, "fork") and threading.active_count() == 1
 
 
@@ -210,12 +221,20 @@ def _child(work: Callable, read_fd: int, write_fd: int) -> None:
 
 
 class Background:
-    """``fn()`` running in a forked child (``background``)."""
+    """``fn()`` running in a forked child (``background``).
+
+    Parameters
+    ----------
+    pid : int
+        The child's process id.
+    fd : int
+        The read end of the pipe the child writes its pickled result to.
+    """
 
     def __init__(self, pid: int, fd: int) -> None:
         self.pid, self.fd = pid, fd
 
-    def result(self):
+    def result(self) -> object:
         """Wait for the child and return what ``fn()`` returned (or raise what it raised).
 
         Returns
@@ -372,7 +391,12 @@ _DRAWING_AT_ONCE = processes()
 def can_fork_figures() -> bool:
     """Whether figures can be drawn in forked workers here: where work can be forked
     (``can_fork``: Linux, one Python thread) and
-    pyplot is not imported."""
+    pyplot is not imported.
+
+    Returns
+    -------
+    bool
+    """
     return can_fork() and "matplotlib.pyplot" not in sys.modules
 
 
