@@ -109,6 +109,53 @@ def test_simulate_chirp_writes_hysteresis(tmp_path):
     assert (out / "hysteresis.png").exists() and (out / "chirp.png").exists()
 
 
+def _files(folder):
+    return {p.name: p.read_bytes() for p in folder.iterdir() if p.name != ".dipfit-manifest.json"}
+
+
+@pytest.mark.parametrize(("args", "protocol", "options"), [
+    (["--frequencies", "0.2,0.6", "--periods", "4"], "stepped", {"frequencies": [0.2, 0.6], "periods": 4}),
+    (["--protocol", "chirp-up", "--chirp-duration", "40", "--no-saturation"], "chirp-up", {"duration": 40}),
+])
+def test_a_simulation_result_saves_the_files_dipfit_simulate_writes(tmp_path, args, protocol, options):
+    from dipfit.cli import PRODUCES
+    from dipfit.protocols import protocol_by_name
+
+    assert main(["simulate", *args, "--out", str(tmp_path / "cli")]) == 0
+    loop = dipfit.ClosedLoop(dipfit.DIP(dipfit.Body.paper_subject()), saturation="--no-saturation" not in args)
+    run = dipfit.simulate(loop, protocol_by_name(protocol, **options))
+    reverse = None
+    if run.protocol.is_chirp:  # the command's extra run, given to save for its files
+        reverse = dipfit.simulate(run.loop, protocol_by_name("chirp-down", **options))
+    assert run.save(tmp_path / "saved", reverse=reverse) == tmp_path / "saved"
+    cli, saved = _files(tmp_path / "cli"), _files(tmp_path / "saved")
+    assert set(saved) == set(cli) and set(PRODUCES["simulate-" + protocol.split("-")[0]]) <= set(saved)
+    for name in cli:
+        assert saved[name] == cli[name], name
+    if reverse is not None:  # without the opposite run: what the result alone gives
+        import json
+
+        run.save(tmp_path / "alone")
+        alone = json.loads((tmp_path / "alone" / "summary.json").read_text())
+        full = json.loads(cli["summary.json"])
+        assert set(full) - set(alone) == {"transition_up_hz", "transition_down_hz", "hysteresis_width_hz",
+                                          "reverse_fell"}
+        assert all(alone[key] == full[key] for key in alone)
+        assert "hysteresis.png" not in _files(tmp_path / "alone")
+
+
+def test_a_simulation_result_without_its_loop_or_with_a_wrong_reverse_is_refused(tmp_path):
+    from dataclasses import replace
+
+    loop = dipfit.ClosedLoop(dipfit.DIP(dipfit.Body.paper_subject()))
+    run = dipfit.simulate(loop, dipfit.stepped([0.2], periods=2))
+    with pytest.raises(dipfit.UsageError, match="no loop"):
+        replace(run, loop=None).save(tmp_path / "a")
+    with pytest.raises(dipfit.UsageError, match="chirps only"):
+        run.save(tmp_path / "b", reverse=run)
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
 @pytest.mark.parametrize(
     ("setup", "args", "words"),
     [

@@ -221,10 +221,14 @@ STAGES = (
 #: The imports that may point up the stages: a result drawing itself (``.plot()`` calls
 #: ``plots``, which takes arrays or a result's fields, never the class), and
 #: ``SimulationResult.steps()`` / ``.plot()`` computing the per-step table with the analysis and
-#: the metrics, which read a run's fields (``analysis.SteppedRun``), never the class.
+#: the metrics, which read a run's fields (``analysis.SteppedRun``), never the class; and
+#: ``SimulationResult.save()`` writing through the edge's file writers (the output folder and the
+#: CSV writer), which take paths and plain tables, never the class.
 UPWARD_ALLOWED = {
     ("dipfit.simulation", "dipfit.analysis"),
     ("dipfit.simulation", "dipfit.metrics"),
+    ("dipfit.simulation", "dipfit.io.outputs"),
+    ("dipfit.simulation", "dipfit.io.files"),
 }
 
 

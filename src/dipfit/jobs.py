@@ -12,15 +12,14 @@ from typing import TYPE_CHECKING
 
 from dipfit import datasets
 from dipfit._drawing import Figures
-from dipfit.analysis import analyze, chirp_transition, simulation_step_columns
+from dipfit.analysis import analyze
 from dipfit.anthropometrics import Body
 from dipfit.controller import ClosedLoop, Gains
 from dipfit.io.files import write_table
-from dipfit.metrics import hysteresis_width, relative_phase, transition_frequency
 from dipfit.model import DIP
 from dipfit.progress import Progress, lines
 from dipfit.protocols import protocol_by_name
-from dipfit.simulation import simulate
+from dipfit.simulation import simulate, write_simulation_files
 
 if TYPE_CHECKING:
     from dipfit.fitting import GainTable
@@ -43,7 +42,8 @@ def run_simulation(
     loop: ClosedLoop | None = None,
     figures: Figures | None = None,
 ) -> dict:
-    """Simulate, write ``trajectory.csv``, ``steps.csv`` (stepped), ``summary.json`` and figures.
+    """Simulate, write ``trajectory.csv``, ``steps.csv`` (stepped), ``summary.json`` and figures
+    (the writer of [`SimulationResult.save`][dipfit.simulation.SimulationResult.save]).
 
     A chirp is also run in the opposite direction to draw the Fig. 13 analogue and give the
     hysteresis width; only the requested direction's trajectory is written.
@@ -71,8 +71,8 @@ def run_simulation(
     protocol_options : dict, optional
         Keyword options of the protocol (amplitude, duration, ...), passed on as they are.
     loop : ClosedLoop, optional
-        A loop to simulate as it is; ``gains``, ``saturation``, ``strategy`` and ``bos`` then
-        do not build it (the summary still records ``saturation`` and ``strategy`` as given).
+        A loop to simulate as it is; ``gains``, ``saturation``, ``strategy``, ``bos`` and
+        ``passive`` then do not build it, and the summary records the loop's own.
     figures : dipfit._drawing.Figures, optional
         Where the figures are drawn: ``dipfit simulate`` passes the forked workers it started
         before its imports (``dipfit._drawing``), which draw them while the
@@ -82,12 +82,10 @@ def run_simulation(
     Returns
     -------
     dict
-        The summary written to ``summary.json``: ``transition_frequency_hz`` (None if none),
-        ``protocol``, ``saturation``, ``strategy``, ``passive`` (the passive model's name and
-        parameters), ``fell``, ``cop_inside_bos``, the CoP range
-        and base of support [m], the target's centre and amplitude [m], the gains, the body;
-        for a chirp also ``transition_up_hz``, ``transition_down_hz`` and
-        ``hysteresis_width_hz`` [Hz].
+        The summary written to ``summary.json``
+        ([`write_simulation_files`][dipfit.simulation.write_simulation_files]): the transition
+        frequency, the protocol, the loop, the CoP and the target; for a chirp also
+        ``transition_up_hz``, ``transition_down_hz`` and ``hysteresis_width_hz`` [Hz].
 
     Raises
     ------
@@ -96,76 +94,18 @@ def run_simulation(
     ControllerError
         If the loop cannot be built from the gains, strategy or base of support.
     """
-    out = Path(out)
-    with figures or Figures(parallel=False) as figures:
-        summary, transition = _simulate_and_write(body, out, figures, protocol=protocol, gains=gains,
-                                                  saturation=saturation, strategy=strategy, bos=bos,
-                                                  passive=passive, options=dict(protocol_options or {}),
-                                                  loop=loop)
-    summary = {"transition_frequency_hz": transition, **summary}
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    return summary
-
-
-def _simulate_and_write(body: Body, out: Path, figures: Figures, *, protocol: str, gains: Gains | None,
-                        saturation: bool, strategy: str, bos: str, passive: str, options: dict,
-                        loop: ClosedLoop | None) -> tuple[dict, float | None]:
-    """The body of [`run_simulation`][dipfit.jobs.run_simulation]: (summary, transition). Each
-    figure is handed to ``figures`` as soon as its data exists, and the tables are written while
-    a worker draws it."""
     loop = loop or ClosedLoop(DIP(body), gains, saturation=saturation, strategy=strategy, bos=bos, passive=passive)
-    gains = loop.gains
-    result = simulate(loop, protocol_by_name(protocol, **options))
-    label = f"saturation {'on' if saturation else 'off'}, {strategy}" + (
-        "" if loop.passive.linear else f", {loop.passive_name} passive joints")
-    phase = abs(relative_phase(result.q[:, 0], result.q[:, 1]))  # |relative phase| [deg], for both figures
-    if protocol == "stepped":
-        figures.draw(out / "timeseries.png", "timeseries_figure", result,
-                     title=f"(a) relative phase over time, stepped protocol, {label}", phase=phase)
-        steps = simulation_step_columns(result, phi=phase)
-        transition = transition_frequency(steps["frequency_hz"], steps["relative_phase_deg"])
-        figures.draw(out / "steps.png", "steps_figure", steps, title=f"(a) relative phase, {label}",
-                     transition=transition)
-        write_table(steps, out / "steps.csv")
-    else:
-        figures.draw(out / "chirp.png", "timeseries_figure", result, title=f"(a) relative phase, {protocol}, {label}",
-                     phase=phase)
-        transition = chirp_transition(result)
-    write_table(result._columns(), out / "trajectory.csv")
-    summary = {
-        "protocol": protocol,
-        "saturation": saturation,
-        "strategy": strategy,
-        "passive": loop.passive.describe(),
-        "fell": result.fell,
-        "message": result.message,
-        "cop_inside_bos": result.cop_inside_bos(),
-        "cop_min_m": float(result.cop.min()),
-        "cop_max_m": float(result.cop.max()),
-        "base_of_support_m": [result.heel, result.toe],
-        "base_of_support": loop.bos_name,
-        "target_centre_m": result.protocol.offset,
-        "target_amplitude_m": result.protocol.amplitude,
-        "gains": gains.to_dict(),
-        "gains_normalised": gains.normalised(body),
-        "body": body.to_dict(),
-    }
-    if protocol != "stepped":
-        direction = protocol.split("-")[1]
-        reverse = simulate(loop, protocol_by_name(f"chirp-{'down' if direction == 'up' else 'up'}",
-                                                  **options))
-        other = chirp_transition(reverse)
-        up, down = (result, reverse) if direction == "up" else (reverse, result)
-        f_up, f_down = (transition, other) if direction == "up" else (other, transition)
-        figures.draw(out / "hysteresis.png", "hysteresis_figure", up, down, transitions=(f_up, f_down))
-        summary.update({
-            "transition_up_hz": f_up,
-            "transition_down_hz": f_down,
-            "hysteresis_width_hz": hysteresis_width(f_up, f_down),
-            "chirp_duration_s": result.protocol.duration,
-            "reverse_fell": reverse.fell,
-        })
-    return summary, transition
+    options = dict(protocol_options or {})
+    run = simulate(loop, protocol_by_name(protocol, **options))
+    reverse = None
+    if run.protocol.is_chirp:  # run while a worker draws the requested direction's figure
+        opposite = "chirp-down" if protocol == "chirp-up" else "chirp-up"
+
+        def reverse():
+            return simulate(loop, protocol_by_name(opposite, **options))
+    with figures or Figures(parallel=False) as figures:
+        # The writer SimulationResult.save uses: the same files.
+        return write_simulation_files(run, out, reverse=reverse, figures=figures)
 
 
 def run_demo(out: str | Path, *, progress: Progress | None = None) -> dict[str, dict]:

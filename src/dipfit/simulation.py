@@ -18,8 +18,10 @@ switches limit the order), 1e-9 rad with it off (benchmarks/bench_simulate.py).
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import casadi as ca
@@ -36,7 +38,8 @@ if TYPE_CHECKING:
 
 # rk4_gain, stiff_mode and StiffMode are defined in dipfit.integrate (below the simulation and the
 # fit, which share them) and stay importable from here, where dipfit 0.2 defined them.
-__all__ = ["FALL_ANGLE", "Simulation", "SimulationResult", "StiffMode", "rk4_gain", "simulate", "stiff_mode"]
+__all__ = ["CHIRP_FILES", "FALL_ANGLE", "STEPPED_FILES", "Simulation", "SimulationResult", "StiffMode", "rk4_gain",
+           "simulate", "simulation_files", "stiff_mode", "write_simulation_files"]
 
 #: A simulation "fell" when |theta_ankle| or |theta_hip| exceeds this [rad] (60 deg).
 FALL_ANGLE = np.radians(60.0)
@@ -93,6 +96,12 @@ class SimulationResult:
     """Why the run's RK4 step cannot be trusted (a decaying mode of the loop that the step
     amplifies: [`stiff_mode`][dipfit.integrate.stiff_mode]), or None. Such a run is not a
     [`success`][dipfit.simulation.SimulationResult.success], whether or not it "fell"."""
+    loop: ClosedLoop | None = None
+    """The closed loop simulated (None for a result built by hand). With ``protocol`` (its
+    ``kind`` is the protocol's name, ``"stepped"``, ``"chirp-up"`` or ``"chirp-down"``),
+    ``saturation`` and ``gains`` it is what [`save`][dipfit.simulation.SimulationResult.save]
+    records in ``summary.json``: the body, the strategy asked for, the passive joints and the
+    base of support's name."""
 
     @property
     def fell(self) -> bool:
@@ -175,6 +184,48 @@ class SimulationResult:
             steps = self.steps()
             fig = steps_figure(steps, transition=transition_frequency(steps.frequency_hz, steps.relative_phase_deg))
         return np.array(fig.axes)
+
+    def save(self, folder: str | Path, *, reverse: SimulationResult | None = None) -> Path:
+        """Write the run's files into ``folder``, all or nothing, as ``dipfit simulate --out`` does:
+        ``trajectory.csv``, ``summary.json`` and, for a stepped run, ``steps.csv``, ``steps.png``
+        and ``timeseries.png``; for a chirp ``chirp.png``
+        ([`write_simulation_files`][dipfit.simulation.write_simulation_files], through
+        [`output_folder`][dipfit.io.outputs.output_folder]). The figures are drawn in this process.
+
+        ``dipfit simulate`` also runs a chirp in the opposite direction, for ``hysteresis.png``
+        and the summary's ``transition_up_hz``, ``transition_down_hz``, ``hysteresis_width_hz``
+        and ``reverse_fell``. A chirp's result alone does not hold that run: give it as
+        ``reverse`` (``simulate(run.loop, chirp("down", ...))`` with the same options) for the
+        command's files, byte for byte; without it those four keys and the figure are left out.
+
+        Parameters
+        ----------
+        folder
+            The output folder; created if missing. Only files a previous dipfit run wrote there
+            are replaced.
+        reverse : SimulationResult, optional
+            A chirp's run in the opposite direction, on the same loop.
+
+        Returns
+        -------
+        Path
+            ``folder``.
+
+        Raises
+        ------
+        UsageError
+            If the result has no ``loop`` (it was not made by [`simulate`][dipfit.simulation.simulate]),
+            or ``reverse`` is not the opposite chirp.
+        OutputError
+            If the folder cannot be written, or a file in the way is not dipfit's.
+        """
+        from dipfit.io.outputs import output_folder
+
+        _check_savable(self, reverse)
+        with output_folder(folder, produces=simulation_files(self, reverse=reverse is not None),
+                           command="SimulationResult.save") as staging:
+            write_simulation_files(self, staging, reverse=reverse)
+        return Path(folder)
 
     def __repr__(self) -> str:
         return (f"SimulationResult({self.protocol.kind}, {self.time[-1] if self.time.size else 0:.1f} s, "
@@ -386,6 +437,7 @@ class Simulation:
             toe=loop.bos[1],
             extra={k: v for k, v in outputs.items() if k not in ("head", "tau", "cop")},
             unstable_step=None if verdict is None else str(verdict),
+            loop=loop,
         )
 
 
@@ -458,3 +510,162 @@ def simulate(
     if not isinstance(protocol, Protocol):
         raise UsageError(f"simulate needs a Protocol (dp.stepped() or dp.chirp()), got a {type(protocol).__name__}")
     return Simulation(loop, protocol, gains=gains, q0=q0, sample_rate=sample_rate, substeps=substeps).run()
+
+
+#: The files a stepped run writes ([`SimulationResult.save`][dipfit.simulation.SimulationResult.save],
+#: ``dipfit simulate``).
+STEPPED_FILES = ("trajectory.csv", "steps.csv", "summary.json", "steps.png", "timeseries.png")
+#: The files a chirp writes; ``hysteresis.png`` too with the opposite chirp's run.
+CHIRP_FILES = ("trajectory.csv", "summary.json", "chirp.png")
+
+
+def simulation_files(result: SimulationResult, *, reverse: bool = False) -> tuple[str, ...]:
+    """The files [`write_simulation_files`][dipfit.simulation.write_simulation_files] writes for
+    ``result``.
+
+    Parameters
+    ----------
+    result : SimulationResult
+        The run.
+    reverse : bool, default False
+        Whether the opposite chirp's run is given (``hysteresis.png``).
+
+    Returns
+    -------
+    tuple of str
+        ``STEPPED_FILES`` or ``CHIRP_FILES`` (with ``hysteresis.png`` for ``reverse``).
+    """
+    if not result.protocol.is_chirp:
+        return STEPPED_FILES
+    return (*CHIRP_FILES, "hysteresis.png") if reverse else CHIRP_FILES
+
+
+def _check_savable(result: SimulationResult, reverse) -> None:
+    """Refuse, in one line, a result without its loop or a ``reverse`` that is not the opposite chirp."""
+    if result.loop is None:
+        raise UsageError("this SimulationResult has no loop (it was not made by dp.simulate): its summary "
+                         "records the loop's body, strategy and passive joints; simulate the run to save it")
+    if reverse is None:
+        return
+    opposite = {"chirp-up": "chirp-down", "chirp-down": "chirp-up"}.get(result.protocol.kind)
+    if callable(reverse) and opposite is not None:
+        return  # a function that runs it: checked once it has
+    if not isinstance(reverse, SimulationResult) or opposite is None or reverse.protocol.kind != opposite:
+        got = reverse.protocol.kind if isinstance(reverse, SimulationResult) else type(reverse).__name__
+        want = f"the {opposite} run on the same loop" if opposite else "none: it applies to chirps only"
+        raise UsageError(f"reverse = {got}: for a {result.protocol.kind} run give {want}")
+
+
+class _InProcess:
+    """Figures drawn at once in this process (what ``dipfit._drawing.Figures(parallel=False)``
+    does; that module imports this one, so it is not imported here)."""
+
+    @staticmethod
+    def draw(path, figure: str, /, *args, **options) -> None:
+        from dipfit import plots
+
+        plots.save(getattr(plots, figure)(*args, **options), path)
+
+
+def write_simulation_files(result: SimulationResult, out: str | Path, *, reverse=None, figures=None) -> dict:
+    """Write ``trajectory.csv``, ``steps.csv`` (stepped), ``summary.json`` and the figures of a run
+    into ``out``: the one writer of ``dipfit simulate`` and
+    [`SimulationResult.save`][dipfit.simulation.SimulationResult.save].
+
+    ``out`` is written into directly: give it a staging folder
+    ([`output_folder`][dipfit.io.outputs.output_folder]) for an all-or-nothing result, as ``save``
+    and the command do. Each figure is handed to ``figures`` as soon as its data exists, so that a
+    worker draws it while the tables are written (and the opposite chirp runs).
+
+    Parameters
+    ----------
+    result : SimulationResult
+        The run, with its ``loop`` (as [`simulate`][dipfit.simulation.simulate] gives it).
+    out : str or Path
+        An existing folder.
+    reverse : SimulationResult or callable, optional
+        For a chirp: the run in the opposite direction on the same loop, or a function of no
+        arguments that returns it (called once the run's own figure and trajectory are handed
+        out). It adds ``hysteresis.png`` (the Fig. 13 analogue) and the summary's hysteresis keys.
+    figures : optional
+        Where the figures are drawn: an object with ``draw(path, figure, *args, **options)``
+        (``dipfit._drawing.Figures``, whose forked workers ``dipfit simulate`` starts before its
+        imports; the caller closes it). Default: each drawn at once in this process. The files
+        are the same.
+
+    Returns
+    -------
+    dict
+        The summary written to ``summary.json``: ``transition_frequency_hz`` (None if none),
+        ``protocol``, ``saturation``, ``strategy`` (the strategy asked for, by name), ``passive``
+        (the passive model's name and parameters), ``fell``, ``message``, ``cop_inside_bos``, the
+        CoP range and base of support [m] and its name, the target's centre and amplitude [m], the
+        gains (SI and normalised), the body; for a chirp ``chirp_duration_s`` [s] and, with
+        ``reverse``, ``transition_up_hz``, ``transition_down_hz``, ``hysteresis_width_hz`` [Hz]
+        and ``reverse_fell``.
+
+    Raises
+    ------
+    UsageError
+        If ``result`` has no loop, or ``reverse`` is not the opposite chirp.
+    """
+    from dipfit.analysis import chirp_transition, simulation_step_columns
+    from dipfit.io.files import write_table
+    from dipfit.metrics import hysteresis_width, relative_phase, transition_frequency
+
+    _check_savable(result, reverse)
+    out, figures = Path(out), figures or _InProcess()
+    loop, protocol, body = result.loop, result.protocol.kind, result.loop.dip.body
+    # The figure workers read a result's fields as data; the loop (CasADi functions) stays here.
+    drawn = replace(result, loop=None)
+    strategy = loop.to_dict()["strategy"].name  # the one asked for ("none" is the loop's with the saturation off)
+    label = f"saturation {'on' if result.saturation else 'off'}, {strategy}" + (
+        "" if loop.passive.linear else f", {loop.passive_name} passive joints")
+    phase = abs(relative_phase(result.q[:, 0], result.q[:, 1]))  # |relative phase| [deg], for both figures
+    if protocol == "stepped":
+        figures.draw(out / "timeseries.png", "timeseries_figure", drawn,
+                     title=f"(a) relative phase over time, stepped protocol, {label}", phase=phase)
+        steps = simulation_step_columns(result, phi=phase)
+        transition = transition_frequency(steps["frequency_hz"], steps["relative_phase_deg"])
+        figures.draw(out / "steps.png", "steps_figure", steps, title=f"(a) relative phase, {label}",
+                     transition=transition)
+        write_table(steps, out / "steps.csv")
+    else:
+        figures.draw(out / "chirp.png", "timeseries_figure", drawn, title=f"(a) relative phase, {protocol}, {label}",
+                     phase=phase)
+        transition = chirp_transition(result)
+    write_table(result._columns(), out / "trajectory.csv")
+    summary = {
+        "transition_frequency_hz": transition,
+        "protocol": protocol,
+        "saturation": result.saturation,
+        "strategy": strategy,
+        "passive": loop.passive.describe(),
+        "fell": result.fell,
+        "message": result.message,
+        "cop_inside_bos": result.cop_inside_bos(),
+        "cop_min_m": float(result.cop.min()),
+        "cop_max_m": float(result.cop.max()),
+        "base_of_support_m": [result.heel, result.toe],
+        "base_of_support": loop.bos_name,
+        "target_centre_m": result.protocol.offset,
+        "target_amplitude_m": result.protocol.amplitude,
+        "gains": result.gains.to_dict(),
+        "gains_normalised": result.gains.normalised(body),
+        "body": body.to_dict(),
+    }
+    if result.protocol.is_chirp:
+        if reverse is not None:
+            reverse = reverse if isinstance(reverse, SimulationResult) else reverse()
+            _check_savable(result, reverse)
+            other = chirp_transition(reverse)
+            up, down = (drawn, replace(reverse, loop=None))[:: 1 if protocol == "chirp-up" else -1]
+            f_up, f_down = (transition, other) if protocol == "chirp-up" else (other, transition)
+            figures.draw(out / "hysteresis.png", "hysteresis_figure", up, down, transitions=(f_up, f_down))
+            summary.update({"transition_up_hz": f_up, "transition_down_hz": f_down,
+                            "hysteresis_width_hz": hysteresis_width(f_up, f_down)})
+        summary["chirp_duration_s"] = result.protocol.duration
+        if reverse is not None:
+            summary["reverse_fell"] = reverse.fell
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
