@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import contextlib
 import time
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -244,12 +244,51 @@ def fit(trial, *, steps=None, saturation: bool = True, strategy="takeover", mode
 
 def _fit_trial(trial, *, steps, saturation: bool, strategy, mode: str, shared, bounds: Bounds | None,
                options: FitOptions | None, bos: str, passive, progress: Progress | None) -> GainTable:
-    """[`fit`][dipfit.fitting.api.fit] with its progress callback resolved."""
+    """[`fit`][dipfit.fitting.api.fit] with its progress callback resolved, stage by stage."""
+    trial, passive = _read_and_check(trial, mode, passive)
+    run = _set_up(trial, steps, saturation=saturation, strategy=strategy, bos=bos, passive=passive, bounds=bounds,
+                  options=options or FitOptions(), progress=progress)
+    schedule = _takeover_schedule(run.loop, trial)
+    whole, shared = _whole_or_per_step(run, trial, mode, shared)
+    # Without a take-over schedule (no mode change to time step after step) and nothing shared, the
+    # whole trial from the body's defaults first: where every step of it comes out clean, that is it.
+    if whole and schedule is None and not shared:
+        table = _whole_first(run.loop, run.steps, run.bounds, run.options, run.progress, run.started, run.notes)
+        if table is not None:
+            return table
+    results, schedule = _per_step_chain(run, schedule, whole=whole, shared=shared)
+    if run.options.further_starts:
+        results = with_more_starts(run.loop, run.steps, results, schedule, run.bounds, run.options, run.p_ref,
+                                   run.progress)
+    schedule = _timed_schedule(schedule, run.steps, results)
+    if not whole:
+        return _per_step_table(run, results, schedule)
+    return _whole_trial_or_per_step(run, results, schedule, mode=mode, shared=shared)
+
+
+@dataclass
+class _TrialFit:
+    """What the stages of one trial's fit share: the loop fitted, its steps, bounds and solver
+    options, the progress callback, the reference parameters (the scale of the NLP's unknowns),
+    when the fit began (the table's ``seconds``) and the notes gathered so far."""
+
+    loop: ClosedLoop
+    steps: list[Step]
+    bounds: Bounds
+    options: FitOptions
+    progress: Progress | None
+    p_ref: np.ndarray
+    started: float
+    notes: list[str] = field(default_factory=list)
+
+
+def _read_and_check(trial, mode: str, passive):
+    """(trial, passive): the options refused in one line before the trial is read, then the trial
+    read and checked (a path) or taken as it is (a Trial)."""
     from pathlib import Path
 
     from dipfit.io.trial import Trial, read_trial
 
-    options = options or FitOptions()
     if mode not in ("auto", "whole-trial", "per-step"):
         raise FitError(f"mode = {mode!r}: choose 'whole-trial', 'per-step' or 'auto'")
     if isinstance(passive, str):
@@ -258,6 +297,13 @@ def _fit_trial(trial, *, steps, saturation: bool, strategy, mode: str, shared, b
         trial = read_trial(trial)  # a path: read and check it first
     elif not isinstance(trial, Trial):
         raise UsageError(f"fit needs a Trial (dp.read_trial(path)) or a trial's path, got a {type(trial).__name__}")
+    return trial, passive
+
+
+def _set_up(trial, steps, *, saturation: bool, strategy, bos: str, passive, bounds: Bounds | None,
+            options: FitOptions, progress: Progress | None) -> _TrialFit:
+    """The clock started, the loop fitted, the bounds (default the subject's physiological ones)
+    and the steps asked for (at least one)."""
     started = time.perf_counter()
     body = trial.body
     loop = _fitting_loop(body, saturation=saturation, strategy=strategy, bos=bos, options=options, passive=passive)
@@ -266,98 +312,101 @@ def _fit_trial(trial, *, steps, saturation: bool, strategy, mode: str, shared, b
     step_list = trial.fit_steps(steps)
     if not step_list:
         raise FitError(f"{trial.path}: no step to fit")
-    schedule = None
-    if _has_takeover(loop):
-        takeover = loop.strategy.base
-        schedule = estimate_schedule(trial.time, trial.data[["ankle_rad", "hip_rad"]].to_numpy(),
-                                     trial.data.frequency_hz.to_numpy(), rise_time=takeover.rise_time,
-                                     decay_time=takeover.decay_time)
-    notes = []
+    return _TrialFit(loop, step_list, bounds, options, progress, p_ref, started)
+
+
+def _takeover_schedule(loop: ClosedLoop, trial) -> ShareSchedule | None:
+    """The take-over share over the whole record, its mode changes placed where the measured
+    coordination changes (None without the take-over)."""
+    if not _has_takeover(loop):
+        return None
+    takeover = loop.strategy.base
+    return estimate_schedule(trial.time, trial.data[["ankle_rad", "hip_rad"]].to_numpy(),
+                             trial.data.frequency_hz.to_numpy(), rise_time=takeover.rise_time,
+                             decay_time=takeover.decay_time)
+
+
+def _whole_or_per_step(run: _TrialFit, trial, mode: str, shared) -> tuple[bool, tuple]:
+    """(whole, shared): whether the trial is fitted in one NLP (``"auto"``: a continuous record
+    of more than one step; a record that is not continuous gets a note, or is refused for
+    ``"whole-trial"``), within this machine's memory, and the parameters all steps share
+    (default none for the linear passive joints, ``PASSIVE`` for a nonlinear model's whole trial)."""
     continuous = True
     try:
-        Record.of_steps(step_list)
+        Record.of_steps(run.steps)
     except FitError as exc:
         continuous = False
         if mode == "whole-trial":
             raise FitError(f"{trial.path}: {exc}") from None
-        notes.append(str(exc))
-    whole = mode == "whole-trial" or (mode == "auto" and continuous and len(step_list) > 1)
-    require_fit_memory(step_list, str(trial.path), joint=whole, rate=trial.sampling_rate)
+        run.notes.append(str(exc))
+    whole = mode == "whole-trial" or (mode == "auto" and continuous and len(run.steps) > 1)
+    require_fit_memory(run.steps, str(trial.path), joint=whole, rate=trial.sampling_rate)
     if shared is None:
-        shared = () if loop.passive.linear or not whole else PASSIVE
+        shared = () if run.loop.passive.linear or not whole else PASSIVE
     if shared and not whole:
         raise FitError(f"shared parameters {list(shared)} need the whole-trial mode (a continuous record)")
+    return whole, shared
 
-    # 0. Without a take-over schedule (no mode change to time step after step) and nothing shared,
-    # the whole trial is first solved from the body's defaults, its nodes seeded by the data. Where
-    # every step of it comes out clean, that is the answer, without the per-step fits below.
-    if whole and schedule is None and not shared:
-        table = _whole_first(loop, step_list, bounds, options, progress, started, notes)
-        if table is not None:
-            return table
 
-    # 1. Per-step fits, each from its predecessor's estimate (or the defaults). Without a take-over
-    # schedule the steps share nothing but that start: the later part of the chain runs in a forked
-    # process beside the earlier one, from the defaults (measured on the 43,600-sample twin). The
-    # parent first builds the whole trial's solver (fit_records finds it cached), so it fits fewer
-    # steps than the child.
-    split = _chain_split(step_list, head_start=BUILD_SHARE if whole else 0.0) if schedule is None else None
-    with background(lambda: _step_chain(loop, step_list[split:], None, bounds, options, None, split,
-                                        len(step_list))[0]) if split else contextlib.nullcontext() as job:
+def _per_step_chain(run: _TrialFit, schedule: ShareSchedule | None, *, whole: bool,
+                    shared) -> tuple[list[FitResult], ShareSchedule | None]:
+    """(results, schedule): per-step fits, each from its predecessor's estimate (or the defaults).
+
+    Without a take-over schedule the steps share nothing but that start: the later part of the
+    chain runs in a forked process beside the earlier one, from the defaults (measured on the
+    43,600-sample twin). The parent first builds the whole trial's solver (fit_records finds it
+    cached), so it fits fewer steps than the child."""
+    loop, steps, bounds, options, progress = run.loop, run.steps, run.bounds, run.options, run.progress
+    split = _chain_split(steps, head_start=BUILD_SHARE if whole else 0.0) if schedule is None else None
+    with background(lambda: _step_chain(loop, steps[split:], None, bounds, options, None, split,
+                                        len(steps))[0]) if split else contextlib.nullcontext() as job:
         if job is None:
-            results, schedule = _step_chain(loop, step_list, schedule, bounds, options, progress, 0, len(step_list))
-        else:
-            if whole:
-                prebuilt = Problem(loop, [Record.of_steps(step_list)], None, shared_index(loop, shared), bounds,
-                                    options, parameter_reference(loop))
-                prebuilt.solver(options.damping[0], prebuilt.attempt_limits()[0])
-            results, _ = _step_chain(loop, step_list[:split], None, bounds, options, progress, 0, len(step_list))
-            later = job.result()
-            for k, r in enumerate(later, start=split):
-                _report_step(progress, k, len(step_list), r)
-            results = results + later
-    if options.further_starts:
-        results = with_more_starts(loop, step_list, results, schedule, bounds, options, p_ref, progress)
-    schedule = _timed_schedule(schedule, step_list, results)
+            return _step_chain(loop, steps, schedule, bounds, options, progress, 0, len(steps))
+        if whole:
+            prebuilt = Problem(loop, [Record.of_steps(steps)], None, shared_index(loop, shared), bounds,
+                               options, parameter_reference(loop))
+            prebuilt.solver(options.damping[0], prebuilt.attempt_limits()[0])
+        results, _ = _step_chain(loop, steps[:split], None, bounds, options, progress, 0, len(steps))
+        later = job.result()
+        for k, r in enumerate(later, start=split):
+            _report_step(progress, k, len(steps), r)
+    return results + later, schedule
 
-    def per_step_table(why: str | None = None) -> GainTable:
-        """The per-step fits as the trial's table; ``why`` (a note, also reported) if whole-trial was due."""
-        if why is not None:
-            notes.append(why)
-            if progress is not None:
-                progress(len(step_list), len(step_list), why)
-        aic, bic = trial_criteria(results)
-        checked = profile_checked_all(loop, step_list, results, [True] * len(results))
-        return GainTable(checked, mode="per-step", schedule=schedule, aic=aic, bic=bic,
-                         seconds=time.perf_counter() - started, bounds=bounds, notes=notes, passive=loop.passive_name)
 
-    if not whole:
-        return per_step_table()
+def _per_step_table(run: _TrialFit, results: list[FitResult], schedule: ShareSchedule | None,
+                    why: str | None = None) -> GainTable:
+    """The per-step fits as the trial's table; ``why`` (a note, also reported) if whole-trial was due."""
+    if why is not None:
+        run.notes.append(why)
+        if run.progress is not None:
+            run.progress(len(run.steps), len(run.steps), why)
+    aic, bic = trial_criteria(results)
+    checked = profile_checked_all(run.loop, run.steps, results, [True] * len(results))
+    return GainTable(checked, mode="per-step", schedule=schedule, aic=aic, bic=bic,
+                     seconds=time.perf_counter() - run.started, bounds=run.bounds, notes=run.notes,
+                     passive=run.loop.passive_name)
+
+
+def _whole_trial_or_per_step(run: _TrialFit, results: list[FitResult], schedule: ShareSchedule | None, *,
+                             mode: str, shared) -> GainTable:
+    """The whole trial in one NLP, started from the per-step fits, as the trial's table; or the
+    per-step fits' table with the reason they stand (the model rejected at a step, the whole trial
+    not converged, or explaining fewer steps than the per-step fits)."""
     mismatched = [r.frequency for r in results if r.status == Status.REJECTED_MODEL_MISMATCH]
     if mismatched and mode == "auto":
         # The model misses the dynamics of these steps: one NLP over the whole record would carry
         # their misfit across the step boundaries into the steps it does explain (and, measured on
         # the reference subject without the saturation, take minutes to fail).
-        return per_step_table(f"no whole-trial fit: the model is rejected at "
-                              f"{', '.join(f'{f:.2f}' for f in mismatched)} Hz (Rejected_Model_Mismatch); "
-                              "the per-step fits are reported")
-
-    # 2. The whole trial in one NLP, started from the per-step fits.
-    if progress is not None:
-        progress(len(step_list), len(step_list), "whole-trial fit over every sample")
-    start = np.array([r.vector() if r.success else np.nan * p_ref for r in results])
-    for k in range(len(start)):  # failed steps start from the nearest fitted one, or the defaults
-        if not np.all(np.isfinite(start[k])):
-            fitted = [j for j in range(len(start)) if results[j].success]
-            start[k] = start[min(fitted, key=lambda j: abs(j - k))] if fitted else p_ref
-    record = Record.of_steps(step_list, schedule)
-    seeds = np.hstack([_fitted_nodes(r, step) for r, step in zip(results, step_list, strict=True)])
-    whole_results, problem, solved = fit_records(loop, [record], schedule=schedule, shared=shared, bounds=bounds,
-                                                 options=options, starts=[start], nodes=[seeds], progress=progress)
+        return _per_step_table(run, results, schedule,
+                               f"no whole-trial fit: the model is rejected at "
+                               f"{', '.join(f'{f:.2f}' for f in mismatched)} Hz (Rejected_Model_Mismatch); "
+                               "the per-step fits are reported")
+    record, (whole_results, problem, solved) = _whole_trial(run, results, schedule, shared)
     if solved.status not in SUCCESS_STATUSES and not shared:
         # The whole trial did not converge: the per-step fits stand, and the table says so.
-        return per_step_table(f"the whole-trial fit did not converge ({IPOPT_STATUS.get(solved.status, solved.status)}"
-                              f", {solved.iterations} iterations): the per-step fits are reported")
+        return _per_step_table(run, results, schedule,
+                               f"the whole-trial fit did not converge ({IPOPT_STATUS.get(solved.status, solved.status)}"
+                               f", {solved.iterations} iterations): the per-step fits are reported")
     whole_ok, per_step_ok = sum(r.success for r in whole_results), sum(r.success for r in results)
     if whole_ok < per_step_ok and not shared:
         # One NLP over every sample can settle where some steps are explained worse than by their
@@ -365,12 +414,31 @@ def _fit_trial(trial, *, steps, saturation: bool, strategy, mode: str, shared, b
         # table keeps the fits that explain more steps, and says so.
         rejected = [f"{r.frequency:.2f}" for r, p in zip(whole_results, results, strict=True)
                     if p.success and not r.success]
-        return per_step_table(f"the whole-trial fit explains {whole_ok} steps, the per-step fits {per_step_ok} "
-                              f"(it rejects {', '.join(rejected)} Hz): the per-step fits are reported")
+        return _per_step_table(run, results, schedule,
+                               f"the whole-trial fit explains {whole_ok} steps, the per-step fits {per_step_ok} "
+                               f"(it rejects {', '.join(rejected)} Hz): the per-step fits are reported")
     for r, per_step in zip(whole_results, results, strict=True):
         r.starts, r.starts_agreeing = per_step.starts, per_step.starts_agreeing
         r.extra["per_step"] = per_step
-    return _whole_table(loop, record, whole_results, problem, schedule, bounds, notes, started)
+    return _whole_table(run.loop, record, whole_results, problem, schedule, run.bounds, run.notes, run.started)
+
+
+def _whole_trial(run: _TrialFit, results: list[FitResult], schedule: ShareSchedule | None, shared):
+    """(record, (results, problem, solved)): the whole trial in one NLP, each step started from its
+    per-step fit (a failed step from the nearest fitted one, or the defaults), the nodes seeded by
+    the per-step fits."""
+    if run.progress is not None:
+        run.progress(len(run.steps), len(run.steps), "whole-trial fit over every sample")
+    p_ref = run.p_ref
+    start = np.array([r.vector() if r.success else np.nan * p_ref for r in results])
+    for k in range(len(start)):  # failed steps start from the nearest fitted one, or the defaults
+        if not np.all(np.isfinite(start[k])):
+            fitted = [j for j in range(len(start)) if results[j].success]
+            start[k] = start[min(fitted, key=lambda j: abs(j - k))] if fitted else p_ref
+    record = Record.of_steps(run.steps, schedule)
+    seeds = np.hstack([_fitted_nodes(r, step) for r, step in zip(results, run.steps, strict=True)])
+    return record, fit_records(run.loop, [record], schedule=schedule, shared=shared, bounds=run.bounds,
+                               options=run.options, starts=[start], nodes=[seeds], progress=run.progress)
 
 
 def _whole_table(loop: ClosedLoop, record: Record, results: list[FitResult], problem: Problem,
