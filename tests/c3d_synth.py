@@ -179,3 +179,37 @@ def ezc3d_cop(path, *, weights=True):
         scale = UNIT[platform["unit_position"]]
         out.append((platform["center_of_pressure"] * scale, platform["force"]))
     return out
+
+
+def set_float_parameter(path, group, name, values):
+    """Overwrite a float parameter's values in place in a written file, bytes and all (ezc3d's
+    writer would rescale the data to match): ``values`` a number for every entry or a list."""
+    import struct
+
+    data = bytearray(open(path, "rb").read())
+    pos = (data[0] - 1) * 512 + 4
+    groups, params = {}, []
+    while True:
+        size, ident = struct.unpack("bb", data[pos: pos + 2])
+        if size == 0:
+            break
+        label = data[pos + 2: pos + 2 + abs(size)].decode()
+        link = pos + 2 + abs(size)
+        step = struct.unpack("<h", data[link: link + 2])[0]
+        if ident < 0:
+            groups[-ident] = label
+        else:
+            kind, dims = struct.unpack("bB", data[link + 2: link + 4])
+            shape = list(data[link + 4: link + 4 + dims])
+            params.append((ident, label, kind, int(np.prod(shape)) if shape else 1, link + 4 + dims))
+        if step == 0:
+            break
+        pos = link + step
+    found = [p for p in params if groups.get(p[0]) == group and p[1] == name and p[2] == 4]
+    if not found:
+        raise KeyError(f"{group}:{name} is not a float parameter of {path}")
+    _, _, _, count, start = found[0]
+    values = np.broadcast_to(np.asarray(values, float), (count,))
+    data[start: start + 4 * count] = struct.pack(f"<{count}f", *values)
+    open(path, "wb").write(data)
+    return path
