@@ -10,7 +10,8 @@ import pytest
 
 ezc3d = pytest.importorskip("ezc3d")
 
-from c3d_synth import Plate, ezc3d_cop, rectangle, write_c3d  # noqa: E402
+from c3d_synth import Plate, ezc3d_cop, rectangle, set_float_parameter, write_c3d  # noqa: E402
+from dipfit.errors import DataWarning  # noqa: E402
 from dipfit.io import DataError  # noqa: E402
 from dipfit.io.c3d import read_c3d  # noqa: E402
 from dipfit.io.forceplate import GRAVITY, LoadRules  # noqa: E402
@@ -401,3 +402,151 @@ def test_a_truncated_c3d_is_refused_not_read_short(tmp_path, cut):
     path.write_bytes(whole[:keep])
     with pytest.raises(DataError, match=rf"header declares {FRAMES} frames but the file holds \d+: it is truncated"):
         read_c3d(path)
+
+
+SCALE_CAUSE = r"the analog scale \(ANALOG:SCALE, ANALOG:GEN_SCALE\) or the force channels' ANALOG:UNITS"
+
+
+def test_a_flipped_scale_sign_or_a_wrong_analog_scale_is_refused_with_the_reason(tmp_path):
+    """The header's scale factor stored positive makes ezc3d read the float samples as 16-bit
+    integers: before, read_c3d_plates gave 194 frames of garbage CoP (1451 kg estimated without a
+    mass) with two notes and no error. A scale that puts thousands of newtons, or a few dozen, on
+    the plates, or a mass 20 % off the plates' quiet-standing force, is refused too."""
+    from dipfit.io.c3d import read_c3d_plates
+
+    markers, truth = posture()
+    path = write_c3d(tmp_path / "good.c3d", markers=markers, plates=feet_plates(truth), factor=FACTOR)
+    good = path.read_bytes()
+    flipped = bytearray(good)
+    flipped[15] ^= 0x80  # the sign of the header's scale factor (words 7-8)
+    bad = tmp_path / "flipped.c3d"
+    bad.write_bytes(bytes(flipped))
+    for mass in (MASS, None):
+        with pytest.raises(DataError, match=r"flipped\.c3d: the plates' vertical force has a median of \d+ N in "
+                                            r"the loaded frames \(plate \d \d+ N of it\), more than any person "
+                                            r"weighs \(3000 N\): " + SCALE_CAUSE + r".*16-bit integers"):
+            read_c3d_plates(bad, forward="x", body_mass=mass)
+    for scale, mass, words in ((10.0, None, "more than any person weighs"),
+                               (2.0, MASS, r"in quiet standing .* a median of 14\d\d N .* but the subject weighs 736 N "
+                                           r"\(75 kg x 9.81 m/s\^2\), 10\d% off: the subject's mass"),
+                               (1.0, 50.0, r"weighs 490 N \(50 kg .*, 5\d% off")):
+        path.write_bytes(good)
+        set_float_parameter(path, "ANALOG", "SCALE", scale)
+        with pytest.raises(DataError, match=words):
+            read_c3d(path, body_mass=mass)
+    assert read_c3d(path, body_mass=75.0 * 1.15).cop.invalid_frames == 0  # 15 % off is within reach
+    path.write_bytes(good)
+    set_float_parameter(path, "ANALOG", "SCALE", 2.0)
+    assert read_c3d(path).cop.weight_n == pytest.approx(2 * MASS * GRAVITY, rel=0.03)  # 150 kg is a person
+    # a tenth of the weight on plates the subject steps on and off: no person weighs 74 N
+    t = analog_time()
+    on = np.clip((t - 0.5) / 0.3, 0, 1) * np.clip((3.5 - t) / 0.3, 0, 1)
+    plates = feet_plates(truth)
+    for plate in plates:
+        plate.force = plate.force * on
+    path = write_c3d(tmp_path / "tenth.c3d", markers=markers, plates=plates, factor=FACTOR)
+    set_float_parameter(path, "ANALOG", "SCALE", 0.1)
+    with pytest.raises(DataError, match=r"a median of 7\d N .* less than any person weighs \(200 N\)"):
+        read_c3d(path)
+    # moments a thousand times too large put the CoP off the plate in every loaded frame
+    path = write_c3d(tmp_path / "moments.c3d", markers=markers, plates=feet_plates(truth), factor=FACTOR)
+    set_float_parameter(path, "ANALOG", "SCALE", [1, 1, 1, 1e3, 1e3, 1e3, 1, 1, 1, 1, 1, 1])
+    with pytest.raises(DataError, match=r"moments\.c3d: plate 1's CoP lies outside the plate in 400 of its 400 "
+                                        r"loaded frames \(median \d+ mm from its centre, the plate 500 x 200 mm\): "
+                                        r"its moment or CoP channels' ANALOG:UNITS"):
+        read_c3d(path, body_mass=MASS)
+
+
+#: Two plates one step apart, each loaded twice: the foot lands at 60 % of the weight in one
+#: sample, rolls heel to toe, and leaves from 60 % in one sample.
+CONTACTS = [(1, 0.30, 1.30), (2, 1.10, 2.10), (1, 1.90, 2.90), (2, 2.70, 3.70)]
+
+
+def gait_plates(truth):
+    t = analog_time()
+    ahead, side, up = truth["forward"], truth["lateral"], truth["vertical"]
+    centres = {1: truth["ankle"] + 0.30 * ahead + 0.10 * side, 2: truth["ankle"] + 0.85 * ahead - 0.10 * side}
+    plates = []
+    for k, centre in centres.items():
+        centre = centre - (centre @ up) * up
+        force, cop = np.zeros((3, t.size)), np.repeat(centre[:, None], t.size, axis=1)
+        for plate, on, off in CONTACTS:
+            inside = (t >= on) & (t < off) & (plate == k)
+            s = (t[inside] - on) / (off - on)
+            weight = (0.6 + 0.4 * np.clip(np.minimum(s, 1 - s) / 0.2, 0.0, 1.0)) * MASS * GRAVITY
+            force[:, inside] = -np.outer(up, weight) + np.outer(ahead, 40 * (0.5 - s))
+            cop[:, inside] = centre[:, None] + np.outer(ahead, -0.12 + 0.24 * s)
+        plates.append(Plate(rectangle(centre, size=(0.5, 0.4)), force, cop))
+    return plates
+
+
+def loaded_cop(path, truth, unloaded=20.0):
+    """ezc3d's instantaneous CoP at each frame: its plates' CoPs weighted by their vertical
+    forces, each plate counted where it reads more than ``unloaded`` newtons."""
+    weighted, load = 0.0, 0.0
+    for cop, force in ezc3d_cop(path):
+        vertical = np.abs(force.T @ truth["vertical"])
+        use = vertical > unloaded
+        weighted = weighted + np.where(use, np.nan_to_num(cop) * vertical, 0.0)
+        load = load + np.where(use, vertical, 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return (truth["forward"] @ (weighted / load))[::FACTOR]
+
+
+def near_a_stretch_end(seconds=0.02):
+    """Frames within ``seconds`` of either end of a plate's loaded stretch, inside it."""
+    t = np.arange(FRAMES) / RATE
+    near = np.zeros(FRAMES, bool)
+    for _, on, off in CONTACTS:
+        near |= ((t >= on) & (t < on + seconds)) | ((t < off) & (t >= off - seconds))
+    return near
+
+
+def test_a_load_change_does_not_leak_into_the_neighbouring_frames(tmp_path):
+    """Before, the low-pass spread each foot's landing and leaving over the filter's 100 ms: the
+    frame at a toe-off (1 and 2 frames after it: the other plate alone) was 159 mm off ezc3d's
+    instantaneous CoP. Filtered within each loaded stretch, every frame outside the first and
+    last 20 ms of a stretch is within 5 mm of it (0.1 mm here)."""
+    from dipfit.io.c3d import read_c3d_plates
+
+    markers, truth = posture()
+    path = write_c3d(tmp_path / "gait.c3d", markers=markers, plates=gait_plates(truth), factor=FACTOR)
+    theirs = loaded_cop(path, truth)
+    for mass in (MASS, None):
+        recording = read_c3d_plates(path, forward="x", body_mass=mass)
+        mine = recording.cop
+        check = np.isfinite(mine) & ~near_a_stretch_end()
+        assert check.sum() > 250
+        assert np.max(np.abs(mine[check] - theirs[check])) < 5e-3
+        assert np.max(np.abs(mine[check] - theirs[check])) < 2e-4
+    t = np.arange(FRAMES) / RATE
+    for _, _, off in CONTACTS[:3]:  # the frame at a toe-off has the other plate alone
+        frame = int(round(off * RATE))
+        assert abs(mine[frame] - theirs[frame]) < 2e-4, t[frame]
+
+
+def test_a_plate_reading_zero_throughout_is_noted_and_an_unloaded_plate_gives_no_cop(tmp_path):
+    """Before, a plate whose channels hold 0 in every sample (amplifier off) read without a word.
+    A plate under 20 N (LoadRules.unloaded_n) never lends its CoP, whatever plate_fraction says."""
+    from dipfit.io.c3d import read_c3d_plates
+
+    markers, truth = posture()
+    plates = gait_plates(truth)
+    plates[1].force = plates[1].force * 0.0
+    path = write_c3d(tmp_path / "dead.c3d", markers=markers, plates=plates, factor=FACTOR)
+    with pytest.warns(DataWarning, match=r"dead\.c3d: plate 2 reads exactly 0 in every sample of its channels"):
+        recording = read_c3d_plates(path, forward="x", body_mass=MASS)
+    assert sum("plate 2 reads exactly 0" in note for note in recording.notes) == 1
+    assert all("\n" not in note for note in recording.notes)
+    # a light touch (15 N, far forward) on plate 2 while plate 1 carries the subject
+    t = analog_time()
+    plates = gait_plates(truth)
+    touch = (t > 0.5) & (t < 1.0)
+    plates[1].force[:, touch] = -np.outer(truth["vertical"], 15.0 + 0 * t[touch])
+    plates[1].cop[:, touch] = plates[1].corners.mean(axis=1)[:, None] + np.outer(truth["forward"], 0.2 + 0 * t[touch])
+    path = write_c3d(tmp_path / "touch.c3d", markers=markers, plates=plates, factor=FACTOR)
+    light = LoadRules(plate_fraction=0.01)  # 7 N: the 20 N floor decides
+    mine = read_c3d_plates(path, forward="x", body_mass=MASS, rules=light).cop
+    plate_one = (truth["forward"] @ ezc3d_cop(path)[0][0])[::FACTOR]
+    frames = touch[::FACTOR] & ~near_a_stretch_end()
+    assert np.max(np.abs(mine[frames] - plate_one[frames])) < 2e-4

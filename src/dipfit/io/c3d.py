@@ -423,11 +423,7 @@ def read_c3d_plates(
         raise DataError(f"{path}: forward = {forward!r} is not horizontal (the plates' normals give the vertical)")
     first, last = _frame_range(frames, n_frames, path)
     cop = centre_of_pressure(plates, analogs, factor, up=up, body_mass=body_mass, rules=rules, where=str(path))
-    force = np.zeros((3, n_frames))
-    for plate in [p for p in good if p.number in cop.plates_used]:
-        raw = plate.wrench(analogs[:, : n_frames * factor])[0]
-        force += plate.rotation @ to_point_rate(raw, factor)
-    grf = -force[:, first:last]  # the plates measure the feet's push; the ground pushes back
+    grf = -cop.force[:, first:last]  # the plates measure the feet's push; the ground pushes back
     if vertical is None and np.nanmean(up @ grf) < 0:
         up = -up  # the ground reaction points up
     lateral = np.cross(up, ahead)

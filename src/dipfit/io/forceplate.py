@@ -30,6 +30,15 @@ zero-phase polyphase filter (scipy.signal.resample_poly, Kaiser window), so that
 point frame is the signal at that frame's instant (C3D: the first analog sample of a frame is
 simultaneous with its points), not the mean of the frame's samples (half a frame late).
 
+Each plate is filtered within each of its loaded stretches (the samples where it carries more than
+``LoadRules.unloaded_n``, 20 N, and ``plate_fraction`` of the weight), each stretch extended by odd
+reflection at its own ends, so that a foot landing or leaving does not leak into the frames before
+or after it; outside its stretches a plate gives no CoP. A plate reading exactly 0 in every sample
+gets a note and a ``DataWarning``; vertical forces no person gives (a median above 3000 N, below
+200 N for a load that comes and goes, 20 % off the subject's weight in quiet standing) or a CoP
+off its plate in most loaded frames are refused, naming the likely cause (the analog scale, the
+units, samples read as integers).
+
 The **net CoP** of several plates is the mean of the loaded plates' CoPs weighted by their vertical
 loads (their surfaces in one plane, the moments add). [`LoadRules`][dipfit.io.forceplate.LoadRules]
 decides which frames have one: a plate counts when it carries more than ``plate_fraction`` of the
@@ -52,13 +61,14 @@ here too, as before.
 from __future__ import annotations
 
 import re
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from dipfit.errors import DataError
+from dipfit.errors import DataError, DataWarning
 from dipfit.metrics import SwayMeasures, sway_measures, sway_statistics  # re-exported: their old home
 
 __all__ = [
@@ -370,6 +380,58 @@ def to_point_rate(signals: np.ndarray, factor: int) -> np.ndarray:
     return out[:, 10: 10 + signals.shape[1] // factor]
 
 
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """The (start, end) of each run of True in ``mask``, end excluded."""
+    edges = np.diff(np.concatenate([[0], np.asarray(mask, int), [0]]))
+    return list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1), strict=True))
+
+
+def to_point_rate_within(signals: np.ndarray, loaded: np.ndarray, factor: int) -> np.ndarray:
+    """[`to_point_rate`][dipfit.io.forceplate.to_point_rate] within each stretch of samples where
+    ``loaded`` holds, each extended by odd reflection at its own ends: a load change does not
+    leak into the frames before or after it. Frames whose instant (their first sample) lies
+    outside every stretch are NaN; a stretch of at most ``factor`` samples is taken unfiltered.
+
+    Parameters
+    ----------
+    signals : numpy.ndarray, shape (k, factor * n)
+        Analog samples.
+    loaded : numpy.ndarray of bool, shape (factor * n,)
+        The samples to keep (a plate's loaded samples).
+    factor : int
+        Analog samples per point frame.
+
+    Returns
+    -------
+    numpy.ndarray, shape (k, n)
+        Each frame's value at its instant, NaN outside the stretches.
+    """
+    signals = np.asarray(signals, dtype=float)
+    n = signals.shape[1] // factor
+    out = np.full((signals.shape[0], n), np.nan)
+    if factor == 1:
+        out[:, loaded[:n]] = signals[:, :n][:, loaded[:n]]
+        return out
+    from scipy.signal import resample_poly
+
+    for start, end in _runs(loaded[: n * factor]):
+        first, last = -(-start // factor), -(-end // factor)  # frames whose instants lie in the stretch
+        if last <= first:
+            continue
+        segment = signals[:, start:end]
+        if end - start <= factor:
+            out[:, first:last] = segment[:, first * factor - start:: factor][:, : last - first]
+            continue
+        pad = min(10 * factor, end - start - 1)  # the filter's half-length, or what the stretch allows
+        head = 2 * segment[:, :1] - segment[:, pad:0:-1]
+        tail = 2 * segment[:, -1:] - segment[:, -2:-pad - 2:-1]
+        at = pad + first * factor - start  # the first frame instant in the extended segment
+        skip = at % factor
+        filtered = resample_poly(np.hstack([head, segment, tail])[:, skip:], 1, factor, axis=1, padtype="line")
+        out[:, first:last] = filtered[:, (at - skip) // factor: (at - skip) // factor + last - first]
+    return out
+
+
 @dataclass(frozen=True)
 class LoadRules:
     """When a frame has a centre of pressure.
@@ -386,16 +448,25 @@ class LoadRules:
         the weight; stepping on or off, or a foot beside the plates, does not).
     margin_m : float
         How far outside its plate a loaded plate's CoP may fall before the frame is refused [m].
+    unloaded_n : float
+        Below this vertical force [N] a plate is unloaded, whatever the body weight (20 N: a
+        foot that touches a plate loads it with far more; unloaded plates read up to about
+        100 N, which ``plate_fraction`` covers). A plate is loaded in a sample when its vertical
+        force exceeds both this and ``plate_fraction`` of the weight; it is filtered within each
+        loaded stretch and gives no CoP outside them.
     """
 
     plate_fraction: float = 0.15
     total_fraction: float = 0.8
     margin_m: float = 0.02
+    unloaded_n: float = 20.0
 
     def __post_init__(self):
-        if not (0 < self.plate_fraction < 1 and 0 < self.total_fraction <= 1.5 and self.margin_m >= 0):
-            raise DataError(f"LoadRules({self.plate_fraction}, {self.total_fraction}, {self.margin_m}): the "
-                            "fractions must lie in (0, 1) and (0, 1.5], the margin be 0 m or more")
+        if not (0 < self.plate_fraction < 1 and 0 < self.total_fraction <= 1.5 and self.margin_m >= 0
+                and self.unloaded_n >= 0):
+            raise DataError(f"LoadRules({self.plate_fraction}, {self.total_fraction}, {self.margin_m}, "
+                            f"{self.unloaded_n}): the fractions must lie in (0, 1) and (0, 1.5], the margin and "
+                            "the unloaded force be 0 or more")
 
 
 @dataclass
@@ -418,6 +489,9 @@ class NetCop:
         Plates counted in at least one frame.
     notes : list of str
         What was assumed or left out.
+    force : ndarray, shape (3, n), or None
+        The force the feet exert on the counted plates [N], laboratory axes (each plate in the
+        frames it is loaded, filtered within its loaded stretches).
     """
 
     cop: np.ndarray
@@ -427,6 +501,7 @@ class NetCop:
     weight_from: str
     plates_used: tuple[int, ...]
     notes: list[str] = field(default_factory=list)
+    force: np.ndarray | None = None
 
     @property
     def invalid_frames(self) -> int:
@@ -461,6 +536,15 @@ def centre_of_pressure(plates: list[ForcePlate], analogs: np.ndarray, factor: in
     Returns
     -------
     NetCop or None
+
+    Raises
+    ------
+    DataError
+        If the plates read what no person on them gives: a median vertical force in the loaded
+        frames above ``MAX_WEIGHT_N`` or, for a load that comes and goes, below
+        ``MIN_WEIGHT_N``; in quiet standing, a median over ``WEIGHT_TOLERANCE`` from the
+        subject's weight; a plate whose CoP lies off the plate in most of its loaded frames.
+        The message names the file, the plate, the force or distance and the likely cause.
     """
     rules = LoadRules() if rules is None else rules
     notes = [f"plate {p.number} left out: it {p.problem}" for p in plates if p.problem]
@@ -476,50 +560,71 @@ def centre_of_pressure(plates: list[ForcePlate], analogs: np.ndarray, factor: in
     if not upright:
         return None
     n = analogs.shape[1] // factor
-    loads, cops = [], []
+    wrenches, vertical = [], []
     for plate in upright:
         force, moment = plate.wrench(analogs[:, : n * factor])
-        force, moment = np.split(to_point_rate(np.vstack([force, moment]), factor), 2)
-        loads.append(np.abs((plate.rotation @ force).T @ up))
-        local = plate.cop_local(force, moment)
-        cops.append((plate, local, plate.centre[:, None] + plate.rotation @ local))
-    loads = np.array(loads)
-    total = np.nansum(loads, axis=0)
+        wrenches.append(np.vstack([force, moment]))
+        vertical.append(np.abs((plate.rotation @ force).T @ up))
+        if not np.any(force) and not np.any(moment):
+            note = (f"{where}: plate {plate.number} reads exactly 0 in every sample of its channels: it was not "
+                    "recorded (amplifier off, channels not exported); any load on it is missing from the CoP")
+            notes.append(note)
+            warnings.warn(note, DataWarning, stacklevel=3)
+    vertical = np.array(vertical)  # (plates, analog samples), unfiltered
+    instant = vertical[:, : n * factor: factor]  # at each frame's instant
+    total = instant.sum(axis=0)
+    _check_plausible_loads(upright, instant, body_mass, rules, where)
     if body_mass is not None:
         weight, weight_from = float(body_mass) * GRAVITY, "subject"
-        high = np.nanpercentile(total, 99) if np.isfinite(total).any() else 0.0
+        high = np.percentile(total, 99) if total.size else 0.0
         if high < rules.total_fraction * weight:
             notes.append(f"the plates carry {high:.0f} N at most (99th percentile) but the subject weighs "
                          f"{weight:.0f} N: no frame has {rules.total_fraction:.0%} of the weight on the plates; "
                          "check FORCE_PLATFORM:CHANNEL and the channels' units, or the subject's mass")
     else:
-        high = np.nanpercentile(total, 99) if np.isfinite(total).any() else 0.0
+        high = np.percentile(total, 99) if total.size else 0.0
         weight, weight_from = float(np.median(total[total > 0.5 * high])) if high > 0 else 0.0, "plates"
         empty = total[total < 0.3 * high]  # frames with nobody on the plates give their offsets
         if empty.size >= 0.01 * total.size and weight > 0:
             weight -= float(np.median(empty))
-        if weight < 200.0:
+        if weight < MIN_WEIGHT_N:
             notes.append(f"the plates never carry more than {high:.0f} N: nobody stands on them")
             weight = np.inf
         else:
             notes.append(f"body weight estimated from the plates: {weight:.0f} N ({weight / GRAVITY:.1f} kg)")
-    counted = loads > rules.plate_fraction * weight
-    load = np.where(counted, loads, 0.0).sum(axis=0)
+    threshold = max(rules.unloaded_n, rules.plate_fraction * weight)
+    loads, cops, forces = [], [], []
+    for plate, wrench, pushed in zip(upright, wrenches, vertical, strict=True):
+        filtered = to_point_rate_within(wrench, pushed > threshold, factor)  # NaN outside the loaded stretches
+        force, moment = filtered[:3], filtered[3:]
+        load = np.abs((plate.rotation @ force).T @ up)
+        loads.append(np.where(load > rules.unloaded_n, load, np.nan))
+        local = plate.cop_local(force, moment)
+        cops.append((plate, local, plate.centre[:, None] + plate.rotation @ local))
+        forces.append(plate.rotation @ force)
+    loads = np.array(loads)
+    counted = np.isfinite(loads)
+    loads = np.nan_to_num(loads)
+    load = loads.sum(axis=0)
     valid = load >= rules.total_fraction * weight
     weighted = np.zeros((3, n))
+    pushed = np.zeros((3, n))
     outside = np.zeros(n, bool)
     for k, (plate, local, cop) in enumerate(cops):
         use = counted[k]
         beyond = np.any(np.abs(local[:2]) > plate.half_size[:, None] + rules.margin_m, axis=0)
         beyond |= ~np.isfinite(cop).all(axis=0)
-        outside |= use & beyond
+        off = use & beyond
+        _check_on_plate(plate, local, use, off, where)
+        outside |= off
         weighted += np.where(use, np.nan_to_num(cop) * loads[k], 0.0)
-        if (use & beyond).any():
-            notes.append(f"plate {plate.number}: {int((use & beyond).sum())} loaded frames have a CoP outside the "
+        pushed += np.where(use, np.nan_to_num(forces[k]), 0.0)
+        if off.any():
+            notes.append(f"plate {plate.number}: {int(off.sum())} loaded frames have a CoP outside the "
                          f"plate (by more than {rules.margin_m * 100:g} cm): those frames have no CoP")
     for plate in broken:
         raw_load = np.abs(to_point_rate(plate.wrench(analogs[:, : n * factor])[0][2:3], factor)[0])
-        hidden = raw_load > rules.plate_fraction * weight
+        hidden = raw_load > threshold
         if hidden.any():
             outside |= hidden
             notes.append(f"plate {plate.number} carries load in {int(hidden.sum())} frames but cannot be used: "
@@ -529,7 +634,69 @@ def centre_of_pressure(plates: list[ForcePlate], analogs: np.ndarray, factor: in
         net = weighted / load
     net[:, ~valid] = np.nan
     used = tuple(p.number for p, row in zip(upright, counted, strict=True) if row.any())
-    return NetCop(net, load, valid, weight, weight_from, used, notes)
+    return NetCop(net, load, valid, weight, weight_from, used, notes, force=pushed)
+
+
+#: The largest and smallest median vertical force a person standing on the plates gives [N]
+#: (306 kg, 20 kg): a median beyond them is the file's scale or units, not a subject.
+MAX_WEIGHT_N = 3000.0
+MIN_WEIGHT_N = 200.0
+#: How far the median vertical force of a quiet-standing trial may lie from the subject's weight.
+WEIGHT_TOLERANCE = 0.2
+#: Where the plates' readings are read wrong (the scale factors, the units, the sample format).
+_SCALE_CAUSE = ("the analog scale (ANALOG:SCALE, ANALOG:GEN_SCALE) or the force channels' ANALOG:UNITS are likely "
+                "wrong, or the file's float samples were read as 16-bit integers (the sign of POINT:SCALE or of "
+                "the header's scale factor)")
+
+
+def _check_plausible_loads(plates, instant, body_mass, rules, where) -> None:
+    """Refuse vertical forces no person standing on the plates gives: a median beyond
+    ``MAX_WEIGHT_N``, or below ``MIN_WEIGHT_N`` for a load that comes and goes (the total's 5th
+    to 95th percentile over the trial spanning over 2.5 ``rules.unloaded_n``: not an unloaded
+    plate's constant offset), in the frames the plates read more than ``rules.unloaded_n``; with
+    a mass, a quiet-standing trial (the total's interquartile range within 20 % of its median)
+    whose median lies more than ``WEIGHT_TOLERANCE`` from m g."""
+    total = instant.sum(axis=0)
+    on = total > rules.unloaded_n
+    if not on.any():
+        return
+    median = float(np.median(total[on]))
+    shares = [float(np.median(row[on])) for row in instant]
+    plate = plates[int(np.argmax(shares))]
+    which = f"plate {plate.number} {max(shares):.0f} N of it"
+    if median > MAX_WEIGHT_N:
+        raise DataError(f"{where}: the plates' vertical force has a median of {median:.0f} N in the loaded frames "
+                        f"({which}), more than any person weighs ({MAX_WEIGHT_N:.0f} N): "
+                        f"{_SCALE_CAUSE}")
+    low, high = np.percentile(total, [5, 95])  # over the trial: stepping on and off, not an offset
+    if median < MIN_WEIGHT_N and high - low > 2.5 * rules.unloaded_n:
+        raise DataError(f"{where}: the plates' vertical force has a median of {median:.0f} N in the loaded frames "
+                        f"({which}), a load that comes and goes but less than any person "
+                        f"weighs ({MIN_WEIGHT_N:.0f} N): {_SCALE_CAUSE}")
+    if body_mass is None:
+        return
+    weight = float(body_mass) * GRAVITY
+    whole = float(np.median(total))
+    first, third = np.percentile(total, [25, 75])
+    if whole > rules.unloaded_n and third - first <= WEIGHT_TOLERANCE * whole \
+            and abs(whole - weight) > WEIGHT_TOLERANCE * weight:
+        raise DataError(f"{where}: in quiet standing the plates' vertical force has a median of {whole:.0f} N "
+                        f"({which}) but the subject weighs {weight:.0f} N ({body_mass:g} kg x "
+                        f"{GRAVITY} m/s^2), {abs(whole / weight - 1):.0%} off: the subject's mass, a plate not "
+                        f"recorded, or {_SCALE_CAUSE}")
+
+
+def _check_on_plate(plate, local, use, off, where) -> None:
+    """Refuse a plate whose CoP falls outside it in most of its loaded frames (at least ten):
+    its channels are read wrong, not its subject's feet beside it."""
+    if use.sum() < 10 or off.sum() <= 0.5 * use.sum():
+        return
+    distance = np.linalg.norm(np.nan_to_num(local[:2, off], nan=np.inf), axis=0)
+    size = 2e3 * plate.half_size
+    raise DataError(f"{where}: plate {plate.number}'s CoP lies outside the plate in {int(off.sum())} of its "
+                    f"{int(use.sum())} loaded frames (median {1e3 * np.median(distance):.0f} mm from its centre, the "
+                    f"plate {size[0]:.0f} x {size[1]:.0f} mm): its moment or CoP channels' ANALOG:UNITS, "
+                    f"FORCE_PLATFORM:ORIGIN or CHANNEL, or {_SCALE_CAUSE}")
 
 
 # -- PDS files and sway measures ------------------------------------------------------------------
