@@ -6,6 +6,8 @@ models' conventions (dorsiflexion, knee flexion, hip flexion, lumbar extension p
 must give back the posture's own legs and trunk angles, measured on the points.
 """
 
+from pathlib import Path
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -163,3 +165,56 @@ def test_bad_mot_files(tmp_path):
     (tmp_path / "d.mot").write_text("\n".join(cut) + "\n")
     with pytest.raises(DataError, match=rf"d\.mot: data row {len(t)} has 3 values, the header row names 4 columns"):
         read_mot(tmp_path / "d.mot")
+
+
+OPENSIM_DATA = Path(__file__).parent / "data" / "opensim"
+#: The excerpt of opensim-models' Gait10dof18musc static trial has no GTR or head markers of
+#: dipfit's lists: its lateral malleoli, the pelvis markers' mean and the temples stand for them.
+GAIT10DOF_MARKERS = {"ankle": ("L.Ankle.Lat", "R.Ankle.Lat"), "hip": ("L.ASIS", "R.ASIS", "V.Sacral"),
+                     "head": ("L.Temple", "R.Temple")}
+
+
+def test_opensim_example_trc_with_times_printed_to_the_millisecond():
+    """OpenSim's own example (60 Hz, times to 1 ms: steps of 16 and 17 ms) is read, and its times
+    are set to t0 + k / DataRate."""
+    path = OPENSIM_DATA / "gait10dof18musc_subject01_static_excerpt.trc"
+    raw = np.loadtxt(path, skiprows=6, usecols=1)
+    assert set(np.round(np.diff(raw), 6)) == {0.016, 0.017}
+    recording = read_trc(path, markers=GAIT10DOF_MARKERS)
+    assert recording.rate_hz == 60.0 and len(recording.data) == 120
+    np.testing.assert_allclose(recording.data.time_s, np.arange(120) / 60.0, atol=1e-12)
+    assert (recording.axes.forward, recording.axes.vertical) == ("x", "y")
+    # standing still: legs leaning forward a few degrees, steadily
+    assert 2.0 < np.degrees(recording.data.ankle_rad.mean()) < 10.0
+    assert np.degrees(recording.data.ankle_rad.std()) < 0.5
+
+
+@pytest.mark.parametrize(("name", "rate"), [("gait2354_layout_60hz.trc", 60.0), ("rajagopal_layout_100hz.trc", 100.0)])
+def test_trc_in_opensim_layouts(name, rate):
+    """Gait2354's layout (ms times at 60 Hz) and Rajagopal's (header values between two tabs)
+    give back the posture written."""
+    recording = read_trc(OPENSIM_DATA / name)
+    assert recording.rate_hz == rate
+    t = recording.data.time_s.to_numpy()
+    np.testing.assert_allclose(t, np.arange(t.size) / rate, atol=1e-12)
+    np.testing.assert_allclose(recording.data.ankle_rad, 0.04 + 0.03 * np.sin(2 * np.pi * 1.0 * t), atol=2e-5)
+    np.testing.assert_allclose(recording.data.hip_rad, 0.05 - 0.12 * np.sin(2 * np.pi * 1.0 * t + 0.4), atol=2e-5)
+
+
+def test_trc_times_off_the_grid_beyond_their_digits(tmp_path):
+    lines = (OPENSIM_DATA / "gait2354_layout_60hz.trc").read_text().splitlines()
+    fields = lines[6 + 40].split("\t")
+    fields[1] = "0.670000"  # frame 41 belongs at 0.667 s: 3 ms off, beyond 1 ms rounding
+    lines[6 + 40] = "\t".join(fields)
+    (tmp_path / "jitter.trc").write_text("\n".join(lines) + "\n")
+    with pytest.raises(DataError, match=r"jitter\.trc: the Time column is off 1/DataRate .* at frame 41"):
+        read_trc(tmp_path / "jitter.trc")
+
+
+def test_opensim_files_cut_short_are_refused():
+    with pytest.raises(DataError, match=r"cut_short\.trc: the header declares NumFrames = 300 but the file holds "
+                                        r"149 rows of data: it is cut short; copy it again"):
+        read_trc(OPENSIM_DATA / "cut_short.trc")
+    with pytest.raises(DataError, match=r"cut_short\.mot: the header declares nRows = 73 but the file holds 20 rows "
+                                        r"of data: it is cut short; copy it again"):
+        read_mot(OPENSIM_DATA / "cut_short.mot")

@@ -47,6 +47,7 @@ import pandas as pd
 from dipfit._files import require_file
 from dipfit.anthropometrics import HEIGHT_FRACTIONS
 from dipfit.errors import DataError
+from dipfit.io._grid import off_grid
 from dipfit.io.c3d import LabRecording
 from dipfit.io.forceplate import LENGTH_UNITS, unit_key
 from dipfit.io.markers import MAX_GAP_S, angles_from_markers, fill_gaps, find_label
@@ -110,8 +111,9 @@ def read_trc(
     lines = _lines(path)
     if len(lines) < 6 or not lines[0].startswith("PathFileType"):
         raise DataError(f"{path}: not an OpenSim .trc file (its first line should start with PathFileType)")
-    header = dict(zip([k.strip() for k in lines[1].split("\t")], [v.strip() for v in lines[2].split("\t")],
-                      strict=False))
+    # Header names and values are separated by runs of blanks: one tab (Gait2354's files), two
+    # (Rajagopal's values line) or spaces; neither a name nor a value holds a blank.
+    header = dict(zip(lines[1].split(), lines[2].split(), strict=False))
     try:
         rate, count = float(header["DataRate"]), int(float(header["NumMarkers"]))
         unit = header["Units"]
@@ -125,6 +127,10 @@ def read_trc(
     names = [name.strip() for name in lines[3].split("\t")[2:] if name.strip()]
     width = 2 + 3 * count  # Frame#, Time and NumMarkers x (X, Y, Z); empty fields are missing samples
     rows = [line.split("\t") for line in lines[5:] if line.strip()]
+    declared = _declared_count(header.get("NumFrames"))
+    if declared is not None and len(rows) < declared:
+        raise DataError(f"{path}: the header declares NumFrames = {declared} but the file holds {len(rows)} rows of "
+                        "data: it is cut short; copy it again from the original export")
     try:
         table = np.array([[float(v) if v.strip() else np.nan for v in row[:width]] + [np.nan] * (width - len(row))
                           for row in rows])
@@ -133,10 +139,17 @@ def read_trc(
     if table.ndim != 2 or table.shape[0] < 2:
         raise DataError(f"{path}: fewer than two frames of data")
     time = table[:, 1]
-    step = np.diff(time)
-    if np.any(~np.isfinite(time)) or np.any(step <= 0) or np.any(np.abs(step - 1 / rate) > 0.01 / rate):
-        raise DataError(f"{path}: the Time column does not advance by 1/DataRate = {1 / rate:.4g} s in every row; "
-                        "fix the file or its DataRate")
+    if np.any(~np.isfinite(time)) or np.any(np.diff(time) <= 0):
+        raise DataError(f"{path}: the Time column does not increase in every row; fix the file")
+    # OpenSim prints times to 1 ms or so: a 60 Hz file advances by 16 and 17 ms. Each time must
+    # be t0 + k / DataRate within the rounding of its printed digits, and is then set to it.
+    grid, bad, off, allowed = off_grid(time, rate)
+    if bad.size:
+        row = int(bad[0])
+        raise DataError(f"{path}: the Time column is off 1/DataRate = {1 / rate:.4g} s steps at frame {row + 1} "
+                        f"(Time {time[row]:.6g} s, {off[row] * 1e3:+.3g} ms from t0 + k/DataRate, beyond the "
+                        f"{allowed[row] * 1e3:.2g} ms its printed digits allow); fix the file or its DataRate")
+    time = grid
     points = table[:, 2:].T.reshape(count, 3, -1).transpose(1, 0, 2) * LENGTH_UNITS[unit_key(unit)]
     first, last = (0, points.shape[2]) if frames is None else tuple(int(v) for v in frames)
     if not 0 <= first < last <= points.shape[2]:
@@ -162,6 +175,15 @@ def read_trc(
                         cop=None, notes=notes, source=str(path))
 
 
+def _declared_count(value) -> int | None:
+    """A header's row count (NumFrames, nRows, datarows) as an int; None if absent or not a count."""
+    try:
+        count = float(value)
+    except (TypeError, ValueError):
+        return None
+    return int(count) if np.isfinite(count) and count >= 0 and count == int(count) else None
+
+
 def _read_table(path: Path) -> tuple[dict, pd.DataFrame]:
     lines = _lines(path)
     end = next((k for k, line in enumerate(lines) if line.strip().lower() == "endheader"), None)
@@ -172,7 +194,13 @@ def _read_table(path: Path) -> tuple[dict, pd.DataFrame]:
         if "=" in line:
             key, value = line.split("=", 1)
             header[key.strip().lower()] = value.strip()
+        elif line.strip().lower().startswith("datarows"):  # the older .mot header: "datarows 73"
+            header["nrows"] = line.split()[-1]
     body = [line for line in lines[end + 1:] if line.strip()]
+    declared = _declared_count(header.get("nrows"))
+    if declared is not None and len(body) - 1 < declared:
+        raise DataError(f"{path}: the header declares nRows = {declared} but the file holds {max(len(body) - 1, 0)} "
+                        "rows of data: it is cut short; copy it again from the original export")
     if len(body) < 3:
         raise DataError(f"{path}: fewer than two rows of data after endheader")
     columns = body[0].split("\t") if "\t" in body[0] else body[0].split()

@@ -34,6 +34,8 @@ from dipfit.checks import (  # noqa: F401  (the constants were defined here: kep
 )
 from dipfit.errors import DataError, DataWarning, UsageError
 from dipfit.io._atomic import staged
+from dipfit.io._grid import GRID_SLACK, off_grid  # noqa: F401  (GRID_SLACK was defined here)
+from dipfit.io._grid import time_rounding as _time_rounding
 from dipfit.io.files import SIDECAR_KEYS, read_json, subject_from, write_table
 
 __all__ = ["Trial", "detect_steps", "read_trial", "target_frequency", "write_trial"]
@@ -465,49 +467,17 @@ def _is_chirp(labels: np.ndarray) -> bool:
     return finite.size > 10 and np.count_nonzero(np.diff(finite)) > finite.size / 2
 
 
-#: Deviation from the sampling grid [in sampling intervals] allowed beyond the rounding of the
-#: printed times: what summing the intervals of a long trial in floating point accumulates
-#: (43,600 intervals of 10 ms: 1e-11 s), far below any clock's jitter.
-GRID_SLACK = 1e-6
-
-
-def _time_rounding(time: np.ndarray) -> np.ndarray:
-    """Half a unit of the last digit each time was printed with [s]: the file's precision.
-
-    The digits are inferred from the values (the fewest decimals that give each value back to
-    within two units in the last place, so that a parser's last bit does not count): with D the
-    most decimals of any value and S the most significant digits, a value is taken to have been
-    printed with min(D, S - 1 - its exponent) decimals. That is D for a file of fixed decimals
-    ("%.6f", a lab export) and S significant digits for one of significant digits ("%.9g",
-    dipfit's own files)."""
-    t = np.abs(np.asarray(time, float))
-    ulp = np.spacing(np.maximum(t, np.finfo(float).tiny))
-    decimals = np.full(t.shape, 17)
-    for d in range(17, -1, -1):  # the fewest decimals that give the value back
-        exact = np.abs(np.round(t, d) - t) <= 2 * ulp
-        decimals[exact] = d
-    nonzero = t > 0
-    exponent = np.floor(np.log10(np.where(nonzero, t, 1.0))).astype(int)
-    digits = np.where(nonzero, decimals + 1 + exponent, 1)
-    most_decimals, most_digits = int(decimals.max()), int(digits.max())
-    printed = np.minimum(most_decimals, np.where(nonzero, most_digits - 1 - exponent, most_decimals))
-    return 0.5 * 10.0 ** (-printed.astype(float))
-
-
 def _on_the_grid(path: Path, time: np.ndarray, rate: float, rounding: np.ndarray) -> np.ndarray:
     """The times snapped to ``t0 + k / rate``: every step of the trial then has one interval.
 
     ``t0`` is the first time; each time may be off its place on the grid by its own rounding and
-    that of the first (``_time_rounding``), plus ``GRID_SLACK`` of an interval. Times further off
+    that of the first, plus ``GRID_SLACK`` of an interval (``dipfit.io._grid.off_grid``). Times further off
     (a dropped frame, jitter beyond the printed digits, a rate that is not the sidecar's) are
     refused with the row and the fix."""
-    k = np.arange(time.size)
-    grid = time[0] + k / rate
-    off = time - grid
-    allowed = rounding + rounding[0] + GRID_SLACK / rate
-    bad = np.flatnonzero(np.abs(off) > allowed)
+    grid, bad, off, allowed = off_grid(time, rate, rounding)
     if bad.size == 0:
         return grid
+    k = np.arange(time.size)
     # A rate other than the sidecar's puts the times on a line of another slope.
     slope, intercept = np.polyfit(k.astype(float), time, 1)
     if np.all(np.abs(time - (intercept + slope * k)) <= 2 * allowed):
