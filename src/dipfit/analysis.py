@@ -16,7 +16,7 @@ this module imports neither the simulation nor the trial format, which call it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
@@ -30,6 +30,7 @@ from dipfit.metrics import (
     relative_phase,
     step_columns,
     step_metrics,
+    sweep_transitions,
     transition_frequency,
 )
 
@@ -107,7 +108,8 @@ def simulation_steps(result: SteppedRun) -> pd.DataFrame:
     """
     import pandas as pd
 
-    return pd.DataFrame(simulation_step_columns(result), columns=list(STEP_COLUMNS))
+    columns = simulation_step_columns(result)
+    return pd.DataFrame(columns, columns=list(columns) or list(STEP_COLUMNS))
 
 
 def simulation_step_columns(result: SteppedRun, *, phi=None) -> dict[str, np.ndarray]:
@@ -172,7 +174,11 @@ class Analysis:
         The trial's samples with ``ankle_torque_nm``, ``hip_torque_nm`` [N m] and
         ``cop_implied_m`` [m from the ankle] added.
     transition_frequency : float or None
-        Where the per-step relative phase crosses 90 deg [Hz].
+        Where the per-step relative phase crosses 90 deg [Hz] (on the first sweep up).
+    transitions : dict
+        Where a trial whose frequencies come back (an up-then-down sweep) crosses 90 deg on
+        the way ``"up"`` and on the way ``"down"`` [Hz, None where it does not]: the
+        hysteresis; empty for a trial whose steps each have their own frequency.
     title : str
         Title of the relative-phase panel of [`plot`][dipfit.analysis.Analysis.plot] (default
         ``""``: the plot's own).
@@ -182,6 +188,7 @@ class Analysis:
     samples: pd.DataFrame
     transition_frequency: float | None
     title: str = ""
+    transitions: dict = field(default_factory=dict)
 
     def plot(self) -> np.ndarray:
         """The Fig. 2 analogue (relative phase, joint amplitudes, torque amplitudes per step).
@@ -197,8 +204,13 @@ class Analysis:
         return np.array(fig.axes)
 
     def __repr__(self) -> str:
-        transition = "none" if self.transition_frequency is None else f"{self.transition_frequency:.3f} Hz"
-        return f"Analysis({len(self.steps)} steps, transition {transition})"
+        def shown(value):
+            return "none" if value is None else f"{value:.3f} Hz"
+
+        if self.transitions:
+            return (f"Analysis({len(self.steps)} steps, transition {shown(self.transitions.get('up'))} up, "
+                    f"{shown(self.transitions.get('down'))} down)")
+        return f"Analysis({len(self.steps)} steps, transition {shown(self.transition_frequency)})"
 
 
 def analyze(trial: Recording) -> Analysis:
@@ -244,4 +256,6 @@ def analyze(trial: Recording) -> Analysis:
                          ankle_torque=tau[:, 0], hip_torque=tau[:, 1], cop=cop)
     samples = data.assign(ankle_torque_nm=tau[:, 0], hip_torque_nm=tau[:, 1], cop_implied_m=cop)
     transition = transition_frequency(steps.frequency_hz, steps.relative_phase_deg)
-    return Analysis(steps, samples, transition, title=f"(a) relative phase, {trial.path.name}")
+    transitions = sweep_transitions(steps) if "direction" in steps.columns else {}
+    return Analysis(steps, samples, transition, title=f"(a) relative phase, {trial.path.name}",
+                    transitions=transitions)

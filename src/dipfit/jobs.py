@@ -235,7 +235,9 @@ def run_analyze(trial: Trial, out: str | Path) -> dict:
     -------
     dict
         The summary written to ``summary.json``: ``trial`` (its path), ``source``,
-        ``transition_frequency_hz`` (None if none), ``steps`` (their number), ``body`` and,
+        ``transition_frequency_hz`` (None if none), ``steps`` (their number), ``body``; for a
+        trial whose frequencies come back (up then down), ``transition_up_hz`` and
+        ``transition_down_hz`` (the hysteresis; None where the sweep does not cross); and,
         when the trial has ``cop_m``, ``cop_implied_vs_measured_rmse_m`` [m].
     """
     from dipfit.plots import save, steps_figure
@@ -251,6 +253,9 @@ def run_analyze(trial: Trial, out: str | Path) -> dict:
     save(steps_figure(steps, title=analysis.title, transition=transition), out / "steps.png")
     summary = {"trial": str(trial.path), "source": trial.source, "transition_frequency_hz": transition,
                "steps": len(steps), "body": trial.body.to_dict()}
+    if analysis.transitions:  # a trial whose frequencies come back: the transition each way
+        summary["transition_up_hz"] = analysis.transitions["up"]
+        summary["transition_down_hz"] = analysis.transitions["down"]
     if "cop_m" in samples.columns:
         summary["cop_implied_vs_measured_rmse_m"] = float(
             ((samples.cop_implied_m - samples.cop_m) ** 2).mean() ** 0.5)

@@ -56,6 +56,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "STEP_COLUMNS",
+    "VISIT_COLUMNS",
     "SwayMeasures",
     "analytic_signal",
     "butterworth",
@@ -65,8 +66,10 @@ __all__ = [
     "relative_phase",
     "step_columns",
     "step_metrics",
+    "step_runs",
     "sway_measures",
     "sway_statistics",
+    "sweep_transitions",
     "transition_frequency",
     "whole_periods",
 ]
@@ -83,6 +86,90 @@ STEP_COLUMNS = (
     "cop_min_m",
     "cop_max_m",
 )
+
+
+#: Columns a per-step table gains when a frequency recurs (an up-then-down sweep, a protocol run
+#: twice): ``direction`` ("up" or "down": the step's frequency above or below the one before it;
+#: the first step takes its successor's direction) and ``visit`` (1 for a frequency's first step,
+#: 2 for its second, ...).
+VISIT_COLUMNS = ("direction", "visit")
+
+
+def step_runs(labels) -> list[tuple[int, int, float]]:
+    """The steps of a labelling: each run of consecutive samples with one finite label.
+
+    A frequency that comes back (0.10 to 0.65 Hz and down again) is a step at each visit, so
+    that its coordination on the way up and on the way down are not averaged together.
+
+    Parameters
+    ----------
+    labels : array (N,)
+        Step frequency of each sample [Hz], NaN outside steps.
+
+    Returns
+    -------
+    list of (int, int, float)
+        ``(first, last + 1, frequency)`` of each run, in time order.
+    """
+    labels = np.asarray(labels, float)
+    finite = np.isfinite(labels)
+    change = np.flatnonzero((labels[1:] != labels[:-1]) | (finite[1:] != finite[:-1])) + 1
+    starts = np.concatenate([[0], change])
+    ends = np.concatenate([change, [labels.size]])
+    return [(int(a), int(b), float(labels[a])) for a, b in zip(starts, ends, strict=True)
+            if labels.size and finite[a]]
+
+
+def _visits(frequencies) -> tuple[list[str], list[int]]:
+    """Direction ("up"/"down") and visit number of each step of a sequence of step frequencies."""
+    f = [float(v) for v in frequencies]
+    direction = ["up" if k == 0 or f[k] >= f[k - 1] else "down" for k in range(len(f))]
+    if len(f) > 1:
+        direction[0] = "up" if f[1] >= f[0] else "down"
+    seen: dict[float, int] = {}
+    visit = []
+    for v in f:
+        seen[round(v, 6)] = seen.get(round(v, 6), 0) + 1
+        visit.append(seen[round(v, 6)])
+    return direction, visit
+
+
+def sweep_transitions(steps, *, threshold: float = 90.0) -> dict[str, float | None]:
+    """The transition frequency of each sweep of a per-step table: on the way up and down.
+
+    The table's rows are cut into sweeps where the frequency turns (at the top, the step at
+    the top ends the rise and begins the descent); each sweep's transition is
+    [`transition_frequency`][dipfit.metrics.transition_frequency] in its own order. The first
+    rising and the first falling sweep are returned.
+
+    Parameters
+    ----------
+    steps : mapping or DataFrame
+        ``frequency_hz`` and ``relative_phase_deg`` per step, in time order.
+    threshold : float
+        The crossing level [deg], default 90.
+
+    Returns
+    -------
+    dict
+        ``{"up": Hz or None, "down": Hz or None}``; None where there is no such sweep or it
+        does not cross.
+    """
+    f = np.asarray(steps["frequency_hz"], float)
+    p = np.asarray(steps["relative_phase_deg"], float)
+    out: dict[str, float | None] = {"up": None, "down": None}
+    start, found = 0, set()
+    for k in range(1, f.size + 1):
+        turning = k == f.size or (k >= start + 2 and (f[k] - f[k - 1]) * (f[k - 1] - f[k - 2]) < 0)
+        if not turning:
+            continue
+        part = slice(start, k)
+        way = "up" if f[k - 1] >= f[start] else "down"
+        if way not in found and k - start >= 3:  # a jump back to the start is no sweep
+            out[way] = transition_frequency(f[part], p[part], threshold=threshold)
+            found.add(way)
+        start = k - 1  # the turning step belongs to both sweeps
+    return out
 
 
 def butterworth(x, cutoff_hz: float, rate_hz: float, *, order: int = 4, kind: str = "low") -> np.ndarray:
@@ -248,20 +335,21 @@ def step_metrics(
     Returns
     -------
     pandas.DataFrame
-        A row per step with at least two samples in the periods kept, in the order the steps
-        first appear; phases in degrees, peak-to-peak angles in degrees, torque amplitudes in
-        N m, CoP range in m.
+        A row per step (each run of samples of one label: a frequency that comes back is a
+        step at each visit) with at least two samples in the periods kept, in time order;
+        phases in degrees, peak-to-peak angles in degrees, torque amplitudes in N m, CoP range
+        in m. When a frequency has more than one step the table also has ``VISIT_COLUMNS``
+        (direction "up"/"down", visit 1, 2, ...).
     """
     import pandas as pd
 
     rows = _step_rows(time, ankle, hip, labels, phase, ankle_torque=ankle_torque, hip_torque=hip_torque, cop=cop)
-    return pd.DataFrame(rows, columns=list(STEP_COLUMNS))
+    return pd.DataFrame(rows, columns=list(_columns(rows)))
 
 
-def _first_appearance(values: np.ndarray) -> np.ndarray:
-    """The distinct values in the order they first appear (``pandas.unique`` without pandas)."""
-    distinct, first = np.unique(values, return_index=True)
-    return distinct[np.argsort(first, kind="stable")]
+def _columns(rows: list[dict]) -> tuple[str, ...]:
+    """``STEP_COLUMNS``, and ``VISIT_COLUMNS`` when a frequency has more than one step."""
+    return STEP_COLUMNS + VISIT_COLUMNS if any(row["visit"] > 1 for row in rows) else STEP_COLUMNS
 
 
 def _step_rows(time, ankle, hip, labels, phase, *, ankle_torque=None, hip_torque=None, cop=None,
@@ -272,14 +360,15 @@ def _step_rows(time, ankle, hip, labels, phase, *, ankle_torque=None, hip_torque
     labels, phase = np.asarray(labels, float), np.asarray(phase, float)
     phi = np.abs(relative_phase(ankle, hip)) if phi is None else phi
     rows = []
-    for freq in _first_appearance(labels[np.isfinite(labels)]):
-        in_step = labels == freq
-        cycle, keep = whole_periods(phase[in_step] - phase[in_step][0])
+    runs = step_runs(labels)
+    directions, visits = _visits([freq for _, _, freq in runs])
+    for (first, end, freq), direction, visit in zip(runs, directions, visits, strict=True):
+        cycle, keep = whole_periods(phase[first:end] - phase[first])
         if keep.sum() < 2:
             continue
         cycle = cycle[keep]
-        row = {"frequency_hz": float(freq)}
-        sel = np.flatnonzero(in_step)[keep]
+        row = {"frequency_hz": float(freq), "direction": direction, "visit": visit}
+        sel = np.arange(first, end)[keep]
         row["relative_phase_deg"] = float(np.mean(phi[sel]))
         row["relative_phase_sd_deg"] = float(np.std(phi[sel]))
         for name, signal in (("ankle", ankle), ("hip", hip)):
@@ -315,11 +404,13 @@ def step_columns(time, ankle, hip, labels, phase, *, ankle_torque=None, hip_torq
     Returns
     -------
     dict of str to ndarray
-        ``STEP_COLUMNS`` -> one value per step, in the order the steps first appear.
+        ``STEP_COLUMNS`` -> one value per step, in time order (and ``VISIT_COLUMNS`` when a
+        frequency has more than one step).
     """
     rows = _step_rows(time, ankle, hip, labels, phase, ankle_torque=ankle_torque, hip_torque=hip_torque, cop=cop,
                       phi=phi)
-    return {name: np.array([row[name] for row in rows], dtype=float) for name in STEP_COLUMNS}
+    return {name: np.array([row[name] for row in rows], dtype=object if name == "direction" else float)
+            for name in _columns(rows)}
 
 
 def transition_frequency(frequency, phase_deg, *, threshold: float = 90.0) -> float | None:

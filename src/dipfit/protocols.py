@@ -231,6 +231,7 @@ def stepped(
     periods: float = PAPER_PERIODS,
     amplitude: float = PAPER_AMPLITUDE,
     offset: float | None = None,
+    direction: str = "up",
 ) -> Protocol:
     """Constant-frequency steps of ``periods`` periods each (paper section II-A by default).
 
@@ -246,6 +247,11 @@ def stepped(
     offset : float or None, optional
         Target centre [m from the ankle], within 0.5 m of it; None (default) lets
         [`simulate`][dipfit.simulation.simulate] centre it on the subject's standing head position.
+    direction : {"up", "up-down"}, optional
+        ``"up"`` (default): the frequencies in the order given. ``"up-down"``: given in
+        increasing order, they are run up and then back down, the top frequency once (0.10 to
+        0.65 Hz and down to 0.10 Hz: 23 steps, 12 on the way up, 11 on the way down), to show
+        the hysteresis of the transition in one trial.
 
     Returns
     -------
@@ -256,7 +262,8 @@ def stepped(
     ------
     ProtocolError
         If ``frequencies`` is empty, holds a value that is not positive, above 5 Hz or given
-        twice; if ``periods`` or ``amplitude`` is not positive, the amplitude above 0.5 m or the
+        twice, or is not increasing with ``direction="up-down"``; if ``direction`` is unknown;
+        if ``periods`` or ``amplitude`` is not positive, the amplitude above 0.5 m or the
         offset more than 0.5 m from the ankle; or if the protocol is too long to simulate in the
         memory of this machine.
 
@@ -274,6 +281,8 @@ def stepped(
     freqs = tuple(float(f) for f in np.atleast_1d(frequencies))
     if not freqs:
         raise ProtocolError("frequencies: empty; give at least one frequency in Hz")
+    if direction not in ("up", "up-down"):
+        raise ProtocolError(f"direction = {direction!r}: must be 'up' or 'up-down'")
     if not all(np.isfinite(f) and f > 0 for f in freqs):
         raise ProtocolError(f"frequencies = {freqs}: every frequency must be positive, in Hz")
     if max(freqs) > 5.0:
@@ -283,7 +292,12 @@ def stepped(
     if twice:
         raise ProtocolError(f"frequencies = {freqs}: {twice} Hz given more than once; a step is labelled by its "
                             "frequency, so every metric would merge them: give each frequency once (a down-sweep "
-                            "is a second protocol)")
+                            "is a second protocol, or direction='up-down')")
+    if direction == "up-down":
+        if list(freqs) != sorted(freqs):
+            raise ProtocolError(f"frequencies = {freqs}: direction='up-down' runs them up and back down; give them "
+                                "in increasing order")
+        freqs = freqs + freqs[-2::-1]
     _check_positive("periods", periods, "")
     _check_amplitude(amplitude)
     with np.errstate(over="ignore"):

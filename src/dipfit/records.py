@@ -56,6 +56,10 @@ class Step:
     frequency: float
     start: int | None = None
     rate: float | None = None
+    direction: str | None = None
+    """"up" or "down" in a trial whose frequencies come back (an up-then-down sweep); else None."""
+    visit: int = 1
+    """Which visit of its frequency the step is (1, 2, ...)."""
 
     def __post_init__(self) -> None:
         self.time = np.asarray(self.time, float)

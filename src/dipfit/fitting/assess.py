@@ -163,7 +163,8 @@ def assess_solution(problem: Problem, solved: Solved, seconds: float, starts: in
                            f"{np.degrees(np.max(rmse)):.2g} deg)")
             share = record.stage_inputs(problem.schedule)[:, 4] if problem.schedule is not None else None
             results.append(FitResult(
-                frequency=step.frequency, success=success, status=status, message=message,
+                frequency=step.frequency, direction=step.direction, visit=step.visit,
+                success=success, status=status, message=message,
                 gains=Gains.from_vector(estimate[:8]) if success else None,
                 se=se if success else np.full(npar, np.nan),
                 correlation=correlation_of(cov_p) if success else np.full((npar, npar), np.nan),

@@ -256,6 +256,11 @@ class FitResult:
     event_se_s: dict = field(default_factory=dict)
     """Standard error [s] of each take-over mode change this step's NLP timed, by the event's
     index in the schedule (empty without timed events); also ``extra["event_se_s"]``."""
+    direction: str | None = None
+    """"up" or "down" where the trial's frequencies come back (its step's ``direction``; the
+    ``direction`` column of gains.csv), else None."""
+    visit: int = 1
+    """Which visit of its frequency the step is (the ``visit`` column, with ``direction``)."""
 
     def vector(self) -> np.ndarray:
         """All estimated parameters in the order of ``names`` [SI] (NaN for a failed step).
@@ -289,6 +294,8 @@ class FitResult:
         values = self.vector()
         se = self.se if ok else np.full(len(self.names), np.nan)
         row = {"frequency_hz": self.frequency}
+        if self.direction is not None:  # a trial whose frequencies come back: which visit
+            row.update({"direction": self.direction, "visit": self.visit})
         row.update(dict(zip(GAIN_NAMES, values[:8], strict=True)))
         row.update({f"{n}_se": v for n, v in zip(GAIN_NAMES, se[:8], strict=True)})
         row.update({"rmse_ankle_deg": self.rmse_deg[0], "rmse_hip_deg": self.rmse_deg[1], "cost": self.cost,
@@ -437,6 +444,12 @@ class GainTable:
 
 
 #: The files every fit writes (besides one ``fit_<f>hz.png`` per step).
+def _visit_suffix(result: FitResult) -> str:
+    """"_up1", "_down2", ... for a step of a trial whose frequencies come back (so that the
+    figures of two visits of one frequency do not overwrite each other); "" otherwise."""
+    return "" if result.direction is None else f"_{result.direction}{result.visit}"
+
+
 FIT_FILES = ("gains.csv", "correlations.csv", "gains.png", "summary.json")
 
 
@@ -467,7 +480,7 @@ def write_fit_files(table: GainTable, out: str | Path) -> Path:
     out = Path(out)
     with Figures(parallel=True) as figures:
         for result in table.results:
-            figures.draw(out / f"fit_{result.frequency:.2f}hz.png", "fit_figure", result)
+            figures.draw(out / f"fit_{result.frequency:.2f}hz{_visit_suffix(result)}.png", "fit_figure", result)
         frame = table.to_dataframe()
         write_table(frame, out / "gains.csv")
         write_table(table.correlations(), out / "correlations.csv")

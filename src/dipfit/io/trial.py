@@ -178,8 +178,9 @@ class Trial:
         return analyze(self).plot()
 
     def __repr__(self) -> str:
-        labels = self.data.frequency_hz.to_numpy()
-        n_steps = len(pd.unique(labels[np.isfinite(labels)]))
+        from dipfit.metrics import step_runs
+
+        n_steps = len(step_runs(self.data.frequency_hz.to_numpy()))
         return (f"Trial({self.path.name}: {len(self.data)} samples at {self.sampling_rate:g} Hz, {n_steps} steps, "
                 f"subject {self.body.mass:.1f} kg, {self.body.height:.2f} m)")
 
@@ -195,7 +196,10 @@ class Trial:
         Returns
         -------
         list of Step
-            One per step wanted, in the order the steps appear in the trial.
+            One per step wanted, in the order the steps appear in the trial. A frequency that
+            comes back (an up-then-down sweep) gives a step at each visit, each with its
+            ``direction`` ("up"/"down") and ``visit`` (1, 2, ...); asking for the frequency
+            gives all its visits. In a trial where no frequency comes back, ``direction`` is None.
 
         Raises
         ------
@@ -205,9 +209,13 @@ class Trial:
             If a step cannot be fitted (fewer than two periods, sampled too slowly; the
             message is prefixed with the trial's path).
         """
+        from dipfit.metrics import _visits, step_runs
         from dipfit.records import Step
 
         labels = self.data.frequency_hz.to_numpy()
+        runs = step_runs(labels)
+        directions, visits = _visits([f for _, _, f in runs])
+        recurring = any(v > 1 for v in visits)
         found = sorted(round(float(f), 4) for f in pd.unique(labels[np.isfinite(labels)]))
         wanted = None
         if frequencies is not None:
@@ -220,14 +228,15 @@ class Trial:
                 raise DataError(f"{self.path}: steps {absent} Hz are not in the trial (it has {found}); "
                                 "choose among those")
         out = []
-        for f in pd.unique(labels[np.isfinite(labels)]):
+        for (first, end, f), direction, visit in zip(runs, directions, visits, strict=True):
             if wanted is not None and round(float(f), 4) not in wanted:
                 continue
-            sel = labels == f
+            sel = slice(first, end)
             try:
                 out.append(Step(self.time[sel], self.data.target_m.to_numpy()[sel],
                                 self.data[["ankle_rad", "hip_rad"]].to_numpy()[sel], float(f),
-                                start=int(np.flatnonzero(sel)[0]), rate=self.sampling_rate))
+                                start=first, rate=self.sampling_rate,
+                                direction=direction if recurring else None, visit=visit))
             except ValueError as exc:
                 raise type(exc)(f"{self.path}: {exc}") from None
         return out
@@ -310,9 +319,11 @@ def read_trial(path: str | Path, *, checks: str = "strict") -> Trial:
       rate: each time within the rounding of its printed digits of ``t0 + k / rate`` (16 and
       17 ms steps of a 60 Hz file printed in ms are even), then set to exactly that, so that
       every step shares one sampling interval;
-    - the steps: labels positive, one run of samples each, and each agreeing with the frequency
-      the target itself has in that step (``LABEL_TOLERANCE``); a ``frequency_hz`` that changes
-      at almost every sample (a chirp's) is replaced by steps found from the target;
+    - the steps: labels positive, each run of samples of one label a step (a label that comes
+      back later, as in an up-then-down sweep, is another visit of that frequency), each
+      agreeing with the frequency the target itself has in that step (``LABEL_TOLERANCE``);
+      a ``frequency_hz`` that changes at almost every sample (a chirp's) is replaced by steps
+      found from the target;
     - the angles: within a full turn (beyond 2 pi rad they are degrees), moving, and standing
       sway in radians of this subject, judged step by step: an angle under 69 deg, the centre
       of mass and the centre of pressure they imply near the feet (``POSTURE_MARGIN``), the
@@ -608,7 +619,8 @@ def target_frequency(time: np.ndarray, target: np.ndarray) -> float:
 
 
 def _check_labels(path: Path, data: pd.DataFrame) -> None:
-    """frequency_hz: positive, one run of rows per label, and the target's own frequency."""
+    """frequency_hz: positive, and each run of rows of one label (a step; a label that comes back
+    in another run is another visit of that frequency) at the target's own frequency."""
     labels = data.frequency_hz.to_numpy()
     bad = np.flatnonzero(np.isfinite(labels) & (labels <= 0))
     if bad.size:
@@ -616,14 +628,10 @@ def _check_labels(path: Path, data: pd.DataFrame) -> None:
         raise DataError(f"{path}: frequency_hz = {labels[row]:g} at row {row + 2}: a step's frequency must be "
                         "positive, in Hz; leave the cell empty for samples between steps")
     time, target = data.time_s.to_numpy(), data.target_m.to_numpy()
-    for f in pd.unique(labels[np.isfinite(labels)]):
-        index = np.flatnonzero(labels == f)
-        runs = _runs(index)
-        if len(runs) > 1:
-            shown = " and ".join(f"{a + 2}-{b + 2}" for a, b in runs[:2])
-            raise DataError(f"{path}: frequency_hz {f:g} labels {len(runs)} separate runs of rows ({shown}); "
-                            "a label marks one step: give a repeated step its own label, or split the trial")
-        a, b = runs[0]
+    from dipfit.metrics import step_runs
+
+    for a, end, f in step_runs(labels):
+        b = end - 1
         x = target[a:b + 1]
         if np.ptp(x) < FLAT_TARGET_M:
             raise DataError(f"{path}: target_m does not move in the step labelled {f:g} Hz (rows {a + 2}-{b + 2}, "
