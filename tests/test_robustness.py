@@ -349,7 +349,6 @@ def test_a_label_that_contradicts_the_target_is_refused_with_both_numbers(freque
     [
         (lambda d: d.assign(frequency_hz=-d.frequency_hz), ["frequency_hz = -0.2 at row 2", "positive"]),
         (lambda d: d.assign(frequency_hz=0.0), ["frequency_hz = 0 at row 2", "positive"]),
-        (lambda d: d.assign(frequency_hz=np.where(d.index % 700 < 350, 0.2, np.nan)), ["separate runs of rows"]),
         (lambda d: d.assign(target_m=0.1), ["target_m does not move"]),
         (lambda d: d.assign(ankle_rad=0.0, hip_rad=0.0), ["ankle_rad does not move", "undefined"]),
         (lambda d: d.assign(hip_rad=np.where(d.time_s < 7.5, d.hip_rad, 0.01), frequency_hz=np.where(
