@@ -1,10 +1,14 @@
 """The cache of compiled CasADi code (dipfit._compile): keyed right, safe, self-repairing."""
 
+import errno
 import os
 import shutil
 import subprocess
 import sys
+import tempfile
 import textwrap
+import warnings
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -37,6 +41,8 @@ def cache(tmp_path, monkeypatch):
     monkeypatch.setenv("DIPFIT_CACHE_DIR", str(tmp_path / "cache"))
     monkeypatch.delenv("DIPFIT_NO_COMPILE", raising=False)
     monkeypatch.delenv("CC", raising=False)
+    monkeypatch.setattr(_compile, "_build_folders", {})
+    monkeypatch.setattr(_compile, "_verified", {})
     return tmp_path / "cache"
 
 
@@ -76,14 +82,14 @@ def test_no_working_folder_change_and_no_code_generation_on_a_hit(cache, monkeyp
 def test_the_key_includes_compiler_flags_casadi_and_machine(cache, monkeypatch):
     fun = small_step(0.3)
     compiler = _compile._compiler()
-    base = _compile._library_path([fun], "f", "", ("-O2",), compiler)
-    assert _compile._library_path([fun], "f", "", ("-O1",), compiler) != base
-    assert _compile._library_path([small_step(0.31)], "f", "", ("-O2",), compiler) != base
+    base = _compile._library_name([fun], "f", "", ("-O2",), compiler)
+    assert _compile._library_name([fun], "f", "", ("-O1",), compiler) != base
+    assert _compile._library_name([small_step(0.31)], "f", "", ("-O2",), compiler) != base
     identity = _compile._compiler_identity(compiler)
     for what in (ca.__version__, os.uname().machine):
         assert what in identity
         monkeypatch.setitem(_compile._identities, tuple(compiler), identity.replace(what, "other"))
-        assert _compile._library_path([fun], "f", "", ("-O2",), compiler) != base
+        assert _compile._library_name([fun], "f", "", ("-O2",), compiler) != base
         monkeypatch.setitem(_compile._identities, tuple(compiler), identity)
 
 
@@ -127,7 +133,8 @@ def test_clear_removes_only_dipfit_libraries(cache):
     theirs = [cache / "notes.txt", cache / "mylib.so", cache / "sample_step_xyz.so"]
     for f in ours + theirs:
         f.write_bytes(b"x" * 10)
-    assert _compile.cache_info() == {"folder": str(cache), "libraries": 1, "bytes": 20}
+    assert _compile.cache_info() == {"folder": str(cache), "libraries": 1, "bytes": 20, "damaged": {},
+                                     "problem": None}
     assert _compile.clear_cache() == 2
     assert sorted(cache.iterdir()) == sorted(theirs)
     from dipfit.cli import main
@@ -160,3 +167,102 @@ def test_evaluate_gives_the_ordinary_calls_outputs_and_falls_back_where_it_must(
     assert not sparse.sparsity_out(0).is_dense()
     np.testing.assert_array_equal(_compile.evaluate(sparse, [1.0, 2.0, 3.0])[0], np.diag([1.0, 2.0, 3.0]))
     np.testing.assert_array_equal(_compile.evaluate(step, 1.0, r[:, 0], p)[0], np.array(step(1.0, r[:, 0], p)[0]))
+
+
+SIMULATE = ["-m", "dipfit.cli", "simulate", "--protocol", "stepped", "--periods", "2", "--frequencies", "0.5"]
+
+
+@needs_compiler
+def test_a_library_cut_short_is_rebuilt_not_a_bus_error(cache, tmp_path):
+    # An intact ELF header over a truncated file: the loader maps it and the first call used to
+    # die of SIGBUS (exit 135), leaving the output folder's lock and staging folder behind.
+    env = {**os.environ, "DIPFIT_CACHE_DIR": str(cache)}
+    subprocess.run([sys.executable, *SIMULATE, "--out", str(tmp_path / "a")], env=env, check=True,
+                   capture_output=True)
+    library = next(cache.glob("sample_step_*.so"))
+    size = library.stat().st_size
+    os.truncate(library, size * 2 // 3)
+    info = _compile.cache_info()
+    assert list(info["damaged"]) == [library.name] and "cut short" in info["damaged"][library.name]
+    again = subprocess.run([sys.executable, *SIMULATE, "--out", str(tmp_path / "b")], env=env,
+                           capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stderr
+    notes = [line for line in again.stderr.splitlines() if "building it again" in line]
+    assert len(notes) == 1 and str(library) in notes[0], again.stderr
+    assert library.stat().st_size == size and _compile.cache_info()["damaged"] == {}
+    assert sorted(p.name for p in (tmp_path / "b").iterdir() if p.name.startswith(".")) == [
+        ".dipfit-manifest.json"]
+
+
+@needs_compiler
+def test_a_changed_library_is_rebuilt_with_one_warning(cache):
+    fun = small_step(0.3)
+    _compile.compiled(fun)
+    (library,) = cache.glob("*.so")
+    data = bytearray(library.read_bytes())
+    data[-10] ^= 0xFF  # same size, other bytes
+    library.write_bytes(bytes(data))
+    _compile._verified.clear()
+    assert "checksum" in _compile.cache_info()["damaged"][library.name]
+    with pytest.warns(_compile.DipfitWarning, match="building it again") as caught:
+        x_next, _ = _compile.compiled(fun)([1.0, 1.0], [0.0, 0.0], 1.0)
+    assert len(caught) == 1
+    np.testing.assert_allclose(np.array(x_next).ravel(), [0.7, 0.7])
+    assert _compile.cache_info()["damaged"] == {}
+
+
+@needs_compiler
+def test_a_cache_folder_that_is_a_file_is_named_and_a_temporary_cache_used(cache, tmp_path, monkeypatch, capsys):
+    blocker = tmp_path / "not-a-folder"
+    blocker.write_text("x")
+    monkeypatch.setenv("DIPFIT_CACHE_DIR", str(blocker))
+    with pytest.warns(_compile.DipfitWarning) as caught:
+        fun = _compile.compiled(small_step(0.2))
+    (warning,) = caught
+    text = str(warning.message)
+    assert text.startswith(f"{blocker}: ") and "is a file" in text and "DIPFIT_CACHE_DIR" in text
+    assert "temporary cache" in text and "no C compiler" not in text
+    assert fun.class_name() != "SXFunction"  # compiled, from the temporary cache
+    from dipfit.cli import main
+
+    assert main(["cache", "info"]) == 2
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and str(blocker) in err and "DIPFIT_CACHE_DIR" in err
+
+
+@needs_compiler
+def test_a_read_only_cache_is_one_line_and_its_libraries_still_used(cache, monkeypatch):
+    built = _compile.compiled(small_step(0.6))
+    assert built.class_name() != "SXFunction"
+    (library,) = cache.glob("*.so")
+    real = tempfile.mkstemp
+
+    def read_only(*args, dir=None, **kwargs):
+        if dir is not None and Path(dir) == cache:
+            raise PermissionError(errno.EACCES, "Permission denied", str(cache))
+        return real(*args, dir=dir, **kwargs)
+
+    monkeypatch.setattr(tempfile, "mkstemp", read_only)
+    monkeypatch.setattr(_compile, "_build_folders", {})
+    monkeypatch.setattr(_compile, "_verified", {})
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        again = _compile.compiled(small_step(0.6))  # in the read-only cache: used, no warning
+        assert not caught
+        other = _compile.compiled(small_step(0.7))  # new: into a temporary cache, one warning
+        _compile.compiled(small_step(0.8))
+    (warning,) = caught
+    text = str(warning.message)
+    assert text.startswith(f"{cache}: ") and "permission denied" in text and "temporary cache" in text
+    assert "no C compiler" not in text and "DIPFIT_CACHE_DIR" in text
+    assert again.class_name() != "SXFunction" and other.class_name() != "SXFunction"
+    assert list(cache.glob("*.so")) == [library]
+
+
+def test_the_cache_follows_xdg_cache_home(monkeypatch, tmp_path):
+    monkeypatch.delenv("DIPFIT_CACHE_DIR", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    if sys.platform.startswith("linux"):
+        assert _compile.cache_dir() == tmp_path / "xdg" / "dipfit"
+    monkeypatch.setenv("DIPFIT_CACHE_DIR", str(tmp_path / "mine"))
+    assert _compile.cache_dir() == tmp_path / "mine"

@@ -9,18 +9,29 @@ that loop once through ``ctypes``; ``compiled`` compiles any function for use in
 Libraries are named by a hash of what determines them: the functions (CasADi's serialised
 form, so nothing is generated on a cache hit), the extra C source, the compiler (its path and
 ``--version``), the flags, CasADi's version and the machine (operating system and processor), so
-a cache shared by the nodes of a cluster never hands one node another's library. A library that
-fails to load (truncated by a full disk, say) is deleted and built again. ``CC`` may name a
-compiler wrapper (``CC="ccache gcc"``). Without a C compiler (or with ``DIPFIT_NO_COMPILE=1``)
-everything still runs in the virtual machine, after one warning. The cache lives in
-``$DIPFIT_CACHE_DIR`` or ``~/.cache/dipfit``; ``dipfit cache info`` and ``dipfit cache clear``
-show and empty it.
+a cache shared by the nodes of a cluster never hands one node another's library. Each library's
+size and SHA-256 go into the cache's index (``dipfit-index.json``) as it is written, and are
+checked before it is loaded: a library cut short (by a full disk, a copy, a crash) would
+otherwise be mapped by the loader and kill the process with a bus error at its first call. A
+damaged library is built again, after one warning; one that does not load is too. ``CC`` may
+name a compiler wrapper (``CC="ccache gcc"``). Without a C compiler (or with
+``DIPFIT_NO_COMPILE=1``) everything still runs in the virtual machine, after one warning.
+
+The cache lives in ``$DIPFIT_CACHE_DIR`` or the user cache folder (platformdirs:
+``$XDG_CACHE_HOME/dipfit`` or ``~/.cache/dipfit`` on Linux); ``dipfit cache info`` and
+``dipfit cache clear`` show and empty it. A cache folder that cannot be written (read-only, a
+file in the way) is one warning naming it, and the run compiles into a temporary cache of its
+own, removed when it ends; the libraries already in a read-only cache are still used.
 """
 
 from __future__ import annotations
 
+import atexit
+import contextlib
 import ctypes
+import errno
 import hashlib
+import json
 import os
 import platform
 import re
@@ -36,11 +47,17 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from dipfit.io._atomic import commit
+from dipfit.errors import DipfitWarning
+from dipfit.io._atomic import commit, write_atomic
 
 __all__ = ["cache_dir", "cache_info", "clear_cache", "compiled", "compiled_all", "evaluate", "mapped", "rollout"]
 
 _warned = False
+
+#: The cache's index: ``{"libraries": {file name: {"size": bytes, "sha256": hex}}}``.
+INDEX_NAME = "dipfit-index.json"
+#: The lock the writers of the index hold (``flock``) while they update it and rename a library in.
+_INDEX_LOCK = ".dipfit-index.lock"
 
 #: A C loop over the samples around a generated ``sample_step(x, stages_k, p) -> (x_next, y_k)``.
 _ROLLOUT_C = r"""
@@ -68,12 +85,137 @@ int dipfit_rollout(const casadi_real* x0, const casadi_real* stages, const casad
 
 
 def cache_dir() -> Path:
-    """The folder of the compiled libraries: ``$DIPFIT_CACHE_DIR`` or ``~/.cache/dipfit``."""
-    return Path(os.environ.get("DIPFIT_CACHE_DIR") or Path.home() / ".cache" / "dipfit")
+    """The folder of the compiled libraries: ``$DIPFIT_CACHE_DIR``, else the user cache folder of
+    platformdirs (``$XDG_CACHE_HOME/dipfit`` or ``~/.cache/dipfit`` on Linux)."""
+    if os.environ.get("DIPFIT_CACHE_DIR"):
+        return Path(os.environ["DIPFIT_CACHE_DIR"]).expanduser()
+    import platformdirs
+
+    return Path(platformdirs.user_cache_dir("dipfit", appauthor=False))
+
+
+#: The fix named by every warning about the cache folder.
+_CHOOSE = "set DIPFIT_CACHE_DIR to a writable folder to keep the compiled code between runs"
+
+
+def _folder_problem(folder: Path) -> str | None:
+    """Why ``folder`` cannot take new libraries (created if missing), or None if it can."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        return "is a file, not a folder"
+    except OSError as exc:
+        if exc.errno == errno.ENOTDIR:
+            return "lies inside a file, not a folder"
+        where = f" ({exc.filename})" if exc.filename and Path(exc.filename) != folder else ""
+        return f"cannot be created: {(exc.strerror or str(exc)).lower()}{where}"
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".dipfit-probe-", dir=folder)
+    except OSError as exc:
+        return f"cannot be written: {(exc.strerror or str(exc)).lower()}"
+    os.close(fd)
+    os.unlink(probe)
+    return None
+
+
+#: The folder new libraries go into, per cache folder: itself, or this run's temporary cache.
+_build_folders: dict[Path, Path] = {}
+
+
+def _build_folder() -> Path:
+    """The folder to write a new library into: the cache, or (after one warning naming the
+    cache and why) a temporary cache of this process's own, removed when it exits."""
+    folder = cache_dir()
+    if folder not in _build_folders:
+        problem = _folder_problem(folder)
+        if problem is None:
+            _build_folders[folder] = folder
+        else:
+            temporary = Path(tempfile.mkdtemp(prefix="dipfit-cache-"))
+            atexit.register(shutil.rmtree, temporary, True)
+            warnings.warn(f"{folder}: the compiled-code cache folder {problem}; this run compiles into a "
+                          f"temporary cache ({temporary}, removed at the end); {_CHOOSE}", DipfitWarning,
+                          stacklevel=4)
+            _build_folders[folder] = temporary
+    return _build_folders[folder]
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _read_index(folder: Path) -> dict[str, dict]:
+    """The index's entries (file name -> size and checksum); empty if there is none or it is unreadable."""
+    try:
+        entries = json.loads((folder / INDEX_NAME).read_text(encoding="utf-8"))["libraries"]
+    except (OSError, ValueError, KeyError, TypeError, UnicodeDecodeError):
+        return {}
+    return entries if isinstance(entries, dict) else {}
+
+
+@contextlib.contextmanager
+def _index_locked(folder: Path):
+    """Hold the index's lock (exclusive ``flock``; nothing where ``fcntl`` is missing)."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX
+        yield
+        return
+    fd = os.open(folder / _INDEX_LOCK, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)
+
+
+def _damage(library: Path, entry) -> str | None:
+    """What is wrong with ``library`` against its index ``entry``, or None if it is whole."""
+    if not isinstance(entry, dict):
+        return "is not recorded in the cache's index"
+    try:
+        size = library.stat().st_size
+        if size != entry.get("size"):
+            return f"has {size} bytes where the cache's index recorded {entry.get('size')} (cut short?)"
+        if _sha256(library) != entry.get("sha256"):
+            return "does not match the checksum recorded in the cache's index"
+    except OSError as exc:
+        return f"cannot be read ({exc.strerror})"
+    return None
+
+
+#: Libraries found whole in this process (path -> (size, mtime)): not hashed again.
+_verified: dict[Path, tuple[int, int]] = {}
+
+
+def _whole(library: Path) -> bool:
+    """Whether ``library`` exists and matches its index entry; a damaged one (not one merely
+    missing from the index, as those of older versions are) is named in one warning, and
+    removed where the cache can be written."""
+    try:
+        stat = library.stat()
+    except OSError:
+        return False
+    if _verified.get(library) == (stat.st_size, stat.st_mtime_ns):
+        return True
+    entry = _read_index(library.parent).get(library.name)
+    damage = _damage(library, entry)
+    if damage is None:
+        _verified[library] = (stat.st_size, stat.st_mtime_ns)
+        return True
+    if entry is not None:
+        warnings.warn(f"{library}: the compiled library {damage}; building it again", DipfitWarning, stacklevel=4)
+    with contextlib.suppress(OSError):
+        library.unlink()  # a read-only cache keeps it: the new one goes into the temporary cache
+    return False
 
 
 #: The files this module writes into the cache: ``<name>_<20 hex digits>.so`` and their partial
-#: ``.<pid>.tmp`` builds. Nothing else in the folder is touched by ``clear_cache``.
+#: ``.<pid>.tmp`` builds (and the index). Nothing else in the folder is touched by ``clear_cache``.
 _LIBRARY = re.compile(r"^[A-Za-z0-9_]+_[0-9a-f]{20}(\.so|\.\d+\.tmp)$")
 
 
@@ -107,7 +249,7 @@ def _compiler_identity(compiler: list[str]) -> str:
 
 def _no_compiler_warning() -> None:
     global _warned
-    if not _warned and not os.environ.get("DIPFIT_NO_COMPILE"):
+    if not _warned and _compiler() is None and not os.environ.get("DIPFIT_NO_COMPILE"):
         warnings.warn("no C compiler found: simulations run in CasADi's virtual machine, several times "
                       "slower; install gcc to speed them up", stacklevel=3)
     _warned = True
@@ -118,70 +260,95 @@ def _with_cse(fun: ca.Function) -> ca.Function:
     return ca.Function(fun.name(), inputs, fun.call(inputs), fun.name_in(), fun.name_out(), {"cse": True})
 
 
-def _library_path(funs: list[ca.Function], name: str, extra_source: str, flags: tuple,
-                  compiler: list[str]) -> Path:
+def _library_name(funs: list[ca.Function], name: str, extra_source: str, flags: tuple,
+                  compiler: list[str]) -> str:
     digest = hashlib.sha256()
     for part in (*[f.serialize() for f in funs], extra_source, " ".join(flags), _compiler_identity(compiler)):
         digest.update(part.encode())
         digest.update(b"\0")
-    return cache_dir() / f"{name}_{digest.hexdigest()[:20]}.so"
+    return f"{name}_{digest.hexdigest()[:20]}.so"
 
 
 def _build(funs: list[ca.Function], name: str, extra_source: str, flags: tuple, compiler: list[str],
            library: Path) -> Path | None:
-    """Generate the C source of ``funs`` in a private folder and compile it into ``library``."""
+    """Generate the C source of ``funs`` in a private folder and compile it into ``library``,
+    recording its size and checksum in the index of its folder as it is renamed into place."""
     generator = ca.CodeGenerator(f"{name}.c", {"with_header": False})
     for fun in funs:
         generator.add(_with_cse(fun))
     with tempfile.TemporaryDirectory() as tmp:
         source = Path(generator.generate(str(tmp) + os.sep))  # no chdir: safe with threads
         source.write_text(source.read_text() + extra_source.replace("NAME", funs[0].name()))
-        library.parent.mkdir(parents=True, exist_ok=True)
         partial = library.with_suffix(f".{os.getpid()}.tmp")
         try:
             subprocess.run([*compiler, *flags, "-shared", "-fPIC", str(source), "-o", str(partial)],
                            check=True, capture_output=True, text=True)
-            commit([(partial, library)])  # fsynced, then renamed into place
+            entry = {"size": partial.stat().st_size, "sha256": _sha256(partial)}
+            with _index_locked(library.parent):  # the index and the library change together
+                index = _read_index(library.parent)
+                index[library.name] = entry
+                write_atomic(library.parent / INDEX_NAME, json.dumps({"libraries": index}, indent=1, sort_keys=True))
+                commit([(partial, library)])  # fsynced, then renamed into place
         except (OSError, subprocess.CalledProcessError) as exc:
             partial.unlink(missing_ok=True)
             detail = (getattr(exc, "stderr", "") or str(exc)).strip()[:200]
             warnings.warn(f"compiling {name} failed ({detail}); running it in CasADi's virtual machine",
-                          stacklevel=4)
+                          DipfitWarning, stacklevel=4)
             return None
     return library
 
 
 def _load(funs: list[ca.Function], name: str, extra_source: str, flags: tuple, opener: Callable[[Path], object]):
-    """``opener(library)`` of the cached library of ``funs``, built if missing and rebuilt once if it
-    does not load; None without a compiler or when compiling fails."""
+    """``opener(library)`` of the cached library of ``funs``, checked against the index and built
+    if missing or damaged, rebuilt once if it does not load; None without a compiler or when
+    compiling fails."""
     compiler = _compiler()
     if compiler is None:
         return None
-    library = _library_path(funs, name, extra_source, flags, compiler)
+    file = _library_name(funs, name, extra_source, flags, compiler)
     for attempt in (0, 1):
-        if not library.exists() and _build(funs, name, extra_source, flags, compiler, library) is None:
-            return None
+        library = next((folder / file for folder in dict.fromkeys([cache_dir(), _build_folders.get(cache_dir())])
+                        if folder is not None and _whole(folder / file)), None)
+        if library is None:
+            library = _build(funs, name, extra_source, flags, compiler, _build_folder() / file)
+            if library is None:
+                return None
         try:
             return opener(library)
         except (OSError, RuntimeError, AttributeError) as exc:
             if attempt:
                 warnings.warn(f"the compiled {name} does not load ({str(exc).strip()[:200]}); running it in "
-                              "CasADi's virtual machine", stacklevel=3)
+                              "CasADi's virtual machine", DipfitWarning, stacklevel=3)
                 return None
-            library.unlink(missing_ok=True)  # corrupt or foreign: build it again
+            _verified.pop(library, None)
+            library.unlink(missing_ok=True)  # foreign (another machine's, say): build it again
     return None
 
 
 def cache_info() -> dict:
-    """The cache's folder, number of libraries and their size in bytes."""
+    """The cache's folder, number of libraries, their size in bytes, and the damaged ones.
+
+    ``"damaged"`` maps each library that does not match its index entry (cut short, changed) to
+    what is wrong; each is built again when next used. ``"problem"`` says why the folder cannot
+    be used (a file in the way), or is None.
+    """
     folder = cache_dir()
+    problem = "is a file, not a folder" if folder.exists() and not folder.is_dir() else None
     files = [f for f in folder.iterdir() if _LIBRARY.match(f.name)] if folder.is_dir() else []
+    index = _read_index(folder) if files else {}
+    damaged = {}
+    for f in files:
+        if f.suffix == ".so" and f.name in index:
+            damage = _damage(f, index[f.name])
+            if damage is not None:
+                damaged[f.name] = damage
     return {"folder": str(folder), "libraries": sum(f.suffix == ".so" for f in files),
-            "bytes": sum(f.stat().st_size for f in files)}
+            "bytes": sum(f.stat().st_size for f in files), "damaged": damaged, "problem": problem}
 
 
 def clear_cache() -> int:
-    """Delete the cache's libraries (only the files dipfit wrote there); returns how many."""
+    """Delete the cache's libraries and index (only the files dipfit wrote there); returns how
+    many libraries."""
     folder = cache_dir()
     removed = 0
     if folder.is_dir():
@@ -189,6 +356,8 @@ def clear_cache() -> int:
             if _LIBRARY.match(f.name) and f.is_file():
                 f.unlink(missing_ok=True)
                 removed += 1
+        (folder / INDEX_NAME).unlink(missing_ok=True)
+    _verified.clear()
     return removed
 
 

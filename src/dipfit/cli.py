@@ -504,8 +504,9 @@ def build_parser() -> argparse.ArgumentParser:
     cache = commands.add_parser(
         "cache", help="show or empty the cache of compiled model code",
         description="dipfit compiles the closed loop and the fit's blocks to C once and keeps the libraries "
-                    "in $DIPFIT_CACHE_DIR or ~/.cache/dipfit. 'info' shows the folder and its size; 'clear' "
-                    "deletes the libraries dipfit wrote there (nothing else).")
+                    "in $DIPFIT_CACHE_DIR or the user cache folder ($XDG_CACHE_HOME/dipfit or ~/.cache/dipfit "
+                    "on Linux). 'info' shows the folder, its size and any damaged library; 'clear' deletes "
+                    "the libraries dipfit wrote there (nothing else).")
     cache.add_argument("action", choices=["info", "clear"])
     cache.set_defaults(run=_cache_command)
     return parser
@@ -531,12 +532,19 @@ class _progress:
 def _cache_command(args: argparse.Namespace) -> int:
     from dipfit._compile import cache_info, clear_cache
 
+    info = cache_info()
+    if info["problem"]:
+        raise CommandError(f"{info['folder']}: the compiled-code cache folder {info['problem']}; set "
+                           "DIPFIT_CACHE_DIR to another folder")
     if args.action == "clear":
         removed = clear_cache()
-        print(f"removed {removed} compiled libraries from {cache_info()['folder']}")
-    else:
-        info = cache_info()
-        print(f"{info['folder']}: {info['libraries']} compiled libraries, {info['bytes'] / 1e6:.1f} MB")
+        print(f"removed {removed} compiled libraries from {info['folder']}")
+        return 0
+    damaged = info["damaged"]
+    print(f"{info['folder']}: {info['libraries']} compiled libraries, {info['bytes'] / 1e6:.1f} MB"
+          f"{f', {len(damaged)} damaged (built again when next used)' if damaged else ''}")
+    for file, damage in damaged.items():
+        print(_one_line(f"{Path(info['folder']) / file}: damaged: {damage}"))
     return 0
 
 
