@@ -682,6 +682,63 @@ def test_a_refused_port_a_web_server_and_another_service_are_one_line_at_once(tm
     assert not (tmp_path / "out" / "fits").exists()
 
 
+@contextlib.contextmanager
+def garbage_server(payload: bytes):
+    """A TCP server on 127.0.0.1 that writes ``payload`` to each connection (bounded: 20 s at most)."""
+    listener = socket.create_server(("127.0.0.1", 0))
+    listener.settimeout(0.2)
+    stop = threading.Event()
+
+    def serve():
+        deadline = time.monotonic() + 20
+        while not stop.is_set() and time.monotonic() < deadline:
+            try:
+                connection, _ = listener.accept()
+            except OSError:
+                continue
+            with connection, contextlib.suppress(OSError):
+                connection.sendall(payload)
+                time.sleep(0.5)
+
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    try:
+        yield f"tcp://127.0.0.1:{listener.getsockname()[1]}"
+    finally:
+        stop.set()
+        thread.join(5)
+        listener.close()
+
+
+def test_a_server_that_sends_bytes_not_dask_is_named_not_out_of_memory(tmp_path, cohort_trials, monkeypatch, capsys):
+    # Before: dask read a frame length from the garbage, and the cohort said "out of memory".
+    from dipfit import parallel
+    from dipfit.cli import main
+
+    monkeypatch.setattr(parallel, "SCHEDULER_TIMEOUT_S", 2.0)
+    garbage = bytes(range(256)) * 4
+    with garbage_server(garbage) as address:
+        with pytest.raises(SchedulerError) as info:
+            parallel.probe_scheduler(address)
+        assert str(info.value).startswith(f"--scheduler {address} is not a Dask scheduler (it answered with bytes "
+                                          "that are not Dask's protocol)")
+        start = time.monotonic()
+        assert main(["study", "cohort", "--trials", str(cohort_trials), "--scheduler", address,
+                     "--out", str(tmp_path / "out")]) == 2
+        assert time.monotonic() - start < 30
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "is not a Dask scheduler" in err and "memory" not in err
+
+
+def test_a_dask_handshake_passes_the_framing_check():
+    from dipfit.parallel import _dask_framing
+
+    handshake = (b":\x00\x00\x00\x00\x00\x00\x00\x01\x00\x00\x00\x00\x00\x00\x00*\x00\x00\x00\x00\x00\x00\x00"
+                 b"\x83\xabcompression\xc0\xa6python\x93\x03\x0b\x07\xafpickle-protocol\x05")  # distributed 2026.11
+    assert _dask_framing(handshake) and _dask_framing(handshake[:24])
+    assert not _dask_framing(bytes(range(256))) and not _dask_framing(b"\xff" * 64)
+
+
 @pytest.fixture
 def scheduler():
     port = free_port()

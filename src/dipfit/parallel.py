@@ -844,12 +844,7 @@ def probe_scheduler(address: str) -> None:
         raise SchedulerError(f"--scheduler {address}: {what}; start a scheduler there (`dask scheduler`) "
                              "or use --scheduler local") from None
     with connection:
-        try:
-            first = connection.recv(256)
-        except TimeoutError:
-            first = None
-        except OSError:
-            first = b""
+        first = _first_bytes(connection)
     if first is None:
         raise SchedulerError(f"--scheduler {address}: something listens there but sent no Dask handshake within "
                              f"{SCHEDULER_TIMEOUT_S:g} s (a web server?); give the address `dask scheduler` prints")
@@ -860,6 +855,52 @@ def probe_scheduler(address: str) -> None:
     if first[:40].isascii() and text.isprintable():  # a banner, as SSH, SMTP or FTP servers send
         raise SchedulerError(f"--scheduler {address}: not a Dask scheduler (it says {text!r}); give the "
                              "address `dask scheduler` prints")
+    if not _dask_framing(first):  # without this, dask read a huge frame length and ran out of memory
+        raise SchedulerError(f"--scheduler {address} is not a Dask scheduler (it answered with bytes that are not "
+                             "Dask's protocol); give the address `dask scheduler` prints")
+
+
+def _first_bytes(connection: socket.socket) -> bytes | None:
+    """The first bytes a server sends on connect: at least the 24 of a Dask message's header if
+    they come within ``SCHEDULER_TIMEOUT_S``; None if nothing came, b"" if it closed at once."""
+    deadline = time.monotonic() + SCHEDULER_TIMEOUT_S
+    data = b""
+    while len(data) < 24:
+        connection.settimeout(max(deadline - time.monotonic(), 0.001))
+        try:
+            chunk = connection.recv(256)
+        except TimeoutError:
+            break
+        except OSError:
+            chunk = b""
+        if not chunk:
+            break
+        data += chunk
+    return None if not data and time.monotonic() >= deadline else data
+
+
+#: Largest first message (bytes) taken for a Dask handshake (a real one is about 60 bytes).
+_MAX_HANDSHAKE = 1 << 20
+
+
+def _dask_framing(data: bytes) -> bool:
+    """Whether ``data`` can begin a Dask TCP message: a little-endian uint64 length of the rest,
+    then the number of frames (uint64) and their lengths, which add up to it (distributed's
+    ``TCP.read`` and ``unpack_frames``); the first frame of the handshake is a msgpack map."""
+    if len(data) < 24:
+        return False
+    total, frames = int.from_bytes(data[:8], "little"), int.from_bytes(data[8:16], "little")
+    if not 16 <= total <= _MAX_HANDSHAKE or not 1 <= frames <= 64 or 8 * (1 + frames) > total:
+        return False
+    header_end = 8 + 8 * (1 + frames)
+    if len(data) >= header_end:
+        lengths = [int.from_bytes(data[16 + 8 * k: 24 + 8 * k], "little") for k in range(frames)]
+        if 8 * (1 + frames) + sum(lengths) != total:
+            return False
+        if len(data) > header_end and lengths[0] and not (0x80 <= data[header_end] <= 0x8F
+                                                          or data[header_end] in (0xDE, 0xDF)):
+            return False
+    return True
 
 
 def check_scheduler(scheduler: str | None) -> None:
@@ -979,6 +1020,9 @@ def _run_on_dask(function, tasks, scheduler, jobs, done, lost) -> None:
                 probe_scheduler(scheduler)
                 try:
                     client = Client(scheduler, timeout=SCHEDULER_TIMEOUT_S)
+                except MemoryError:  # a length read from bytes that are not Dask's
+                    raise SchedulerError(f"{name} is not a Dask scheduler (it answered with bytes that are not "
+                                         "Dask's protocol); give the address `dask scheduler` prints") from None
                 except (OSError, TimeoutError) as exc:
                     raise SchedulerError(f"{name}: no Dask scheduler answered within {SCHEDULER_TIMEOUT_S:g} s "
                                          f"({type(exc).__name__}: a web server or another service listens "
