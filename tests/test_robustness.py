@@ -820,3 +820,18 @@ def test_a_newcomers_wrong_objects_get_one_dipfit_error_with_the_fix(tmp_path):
         dp.fit(3)
     with pytest.raises(dp.DataError, match="no such file"):  # a path is read, and checked, first
         dp.fit(tmp_path / "missing.csv")
+
+
+@pytest.mark.parametrize("sep", [",", ";"])
+def test_trailing_empty_columns_are_ignored(tmp_path, sep):
+    # A spreadsheet's export ends each line with separators: pandas named them 'Unnamed: 5' ... and
+    # the trial was refused as having an index column.
+    path = write(tmp_path, sway(15, 0.2), sep=sep)
+    clean = read_trial(path)
+    path.write_text("".join(f"{line}{sep * 3}\n" for line in path.read_text().splitlines()))
+    trial = read_trial(path)
+    assert list(trial.data.columns) == list(clean.data.columns)
+    path.write_text("".join(f"{line}{sep}{'1' if k == 3 else ''}\n"
+                            for k, line in enumerate(path.read_text().splitlines())))
+    with pytest.raises(DataError, match="a column without a name"):  # one value: a column after all
+        read_trial(path)

@@ -589,7 +589,15 @@ def _read_table(path: Path) -> pd.DataFrame:
         raise DataError(f"{path}: not a readable CSV ({str(exc).splitlines()[0]}); "
                         f"columns separated by {'blanks' if sep is None else repr(sep)}") from None
     data.columns = [str(c).strip() for c in data.columns]
+    # Trailing separators (a spreadsheet's export) make columns without a name or a value: not columns.
+    while len(data.columns) and _is_unnamed(data.columns[-1]) and data.iloc[:, -1].isna().all():
+        data = data.iloc[:, :-1]
     return data
+
+
+def _is_unnamed(name: str) -> bool:
+    """Whether pandas named the column for an empty header cell (``Unnamed: 7``)."""
+    return name == "" or re.fullmatch(r"Unnamed: \d+", name) is not None
 
 
 def _runs(index: np.ndarray) -> list[tuple[int, int]]:
