@@ -22,8 +22,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from dipfit.errors import OutputError
-from dipfit.io.outputs import LOCK_NAME, MANIFEST_NAME, STAGING_PREFIX, output_folder, read_manifest
+from dipfit.errors import DipfitWarning, OutputError
+from dipfit.io.outputs import INCOMPLETE_NAME, LOCK_NAME, MANIFEST_NAME, STAGING_PREFIX, output_folder, read_manifest
 
 HIDDEN = (MANIFEST_NAME, LOCK_NAME)
 
@@ -294,7 +294,7 @@ def test_stale_locks_are_recognised_by_pid_and_start_time(tmp_path, holder, refu
 WRITER = textwrap.dedent("""
     import sys, time
     try:  # an interrupt while Python imports (long on a loaded machine) is an interrupt too
-        from dipfit.errors import OutputError
+        from dipfit.errors import DipfitWarning, OutputError
         from dipfit.io.outputs import output_folder
     except KeyboardInterrupt:
         sys.exit(130)
@@ -326,7 +326,7 @@ def check_whole(out: Path, tags: set[str]) -> set[str]:
     """Every visible file holds one run's content, whole; returns the tags seen."""
     seen = set()
     for path in out.rglob("*.txt"):
-        if path.name == "mine.txt":
+        if path.name in ("mine.txt", INCOMPLETE_NAME):
             continue
         lines = set(path.read_text().splitlines())
         assert len(lines) == 1 and lines <= tags and len(path.read_text()) == 5000 * (len(next(iter(lines))) + 1), path
@@ -404,6 +404,44 @@ def test_a_run_killed_while_moving_its_files_in_is_completed_by_the_next(tmp_pat
     run(out, {"d.txt": "next"})  # completes the victim's move first, then replaces it
     assert snapshot(out).keys() >= {"d.txt"} and not (out / "gone.txt").exists()
     assert {p.name for p in out.iterdir()} == {"d.txt", MANIFEST_NAME}
+
+
+KILL_AFTER = textwrap.dedent("""
+    import os, signal, sys
+    from pathlib import Path
+    from dipfit.io import outputs
+    out, k, tag = Path(sys.argv[1]), int(sys.argv[2]), sys.argv[3]
+    real, placed = outputs._place, []
+    def place(source, target):
+        real(source, target)
+        placed.append(target)
+        if len(placed) == k:
+            os.kill(os.getpid(), signal.SIGKILL)  # kill -9 right after the k-th rename
+    outputs._place = place
+    with outputs.output_folder(out, command=f"dipfit simulate --out {out}") as staging:
+        for name in ("a.csv", "b.csv", "c.csv"):
+            (staging / name).write_text(tag)
+""")
+
+
+@pytest.mark.parametrize("k", [1, 2, 3])
+def test_a_run_killed_between_the_renames_says_so_in_a_visible_file_and_on_the_next_runs_stderr(tmp_path, k):
+    # Before: a.csv new, b.csv and c.csv old, and only the hidden manifest knew.
+    script = tmp_path / "kill_after.py"
+    script.write_text(KILL_AFTER)
+    out = tmp_path / "o"
+    subprocess.run([sys.executable, str(script), str(out), "0", "old"], check=True, timeout=60)
+    assert not (out / INCOMPLETE_NAME).exists()
+    victim = subprocess.run([sys.executable, str(script), str(out), str(k), "new"], timeout=60)
+    assert victim.returncode == -signal.SIGKILL
+    contents = [(out / n).read_text() for n in ("a.csv", "b.csv", "c.csv")]
+    assert contents == ["new"] * k + ["old"] * (3 - k)
+    note = (out / INCOMPLETE_NAME).read_text()
+    assert "mixes the files of two runs" in note and f"dipfit simulate --out {out}" in note
+    with pytest.warns(DipfitWarning, match=r"did not finish moving its results in; this run completed") as w:
+        run(out, {"a.csv": "next"})
+    assert len(w) == 1 and str(out) in str(w[0].message)
+    assert {p.name for p in out.iterdir()} == {"a.csv", MANIFEST_NAME}
 
 
 # -- file systems ------------------------------------------------------------------------------

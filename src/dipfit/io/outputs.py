@@ -19,9 +19,12 @@ A command writes into a staging folder and, when it has succeeded, moves its fil
   A staging folder of a killed run is removed by the next run into the folder.
 
 Moving the files in is guarded too: the manifest is first rewritten to list the old and the new
-files with the staging folder's name, then the files are renamed into place one by one, the
-old ones removed and the final manifest written. A run killed in between leaves a manifest that
-says so, and the next run into the folder completes the move before it starts.
+files with the staging folder's name, a visible ``INCOMPLETE.txt`` is written, then the files
+are renamed into place one by one, the old ones removed, the final manifest written and
+``INCOMPLETE.txt`` removed. A run killed in between (SIGKILL, a power cut) leaves a folder that
+mixes two runs' files, and ``INCOMPLETE.txt`` says so where a user looks (which command, and how
+to finish); the next run into the folder completes the move before it starts, says so on
+stderr (one warning) and removes ``INCOMPLETE.txt``.
 
 Failures are one [`OutputError`][dipfit.errors.OutputError] line: a folder that cannot be created or
 is read-only, a full disk, a file in the way, a run already writing there.
@@ -41,13 +44,15 @@ import socket
 import sys
 import tempfile
 import threading
+import warnings
 from collections.abc import Iterable, Iterator
 from pathlib import Path, PurePosixPath
 
-from dipfit.errors import OutputError
+from dipfit.errors import DipfitWarning, OutputError
 from dipfit.io._atomic import copy_into_place, write_atomic
 
-__all__ = ["LOCK_NAME", "MANIFEST_NAME", "STAGING_PREFIX", "OutputFolder", "output_folder", "read_manifest"]
+__all__ = ["INCOMPLETE_NAME", "LOCK_NAME", "MANIFEST_NAME", "STAGING_PREFIX", "OutputFolder", "output_folder",
+           "read_manifest"]
 
 #: The manifest of what the last run wrote (hidden; see the module docstring).
 MANIFEST_NAME = ".dipfit-manifest.json"
@@ -55,7 +60,11 @@ MANIFEST_NAME = ".dipfit-manifest.json"
 LOCK_NAME = ".dipfit.lock"
 #: Prefix of the staging folders inside the output folder.
 STAGING_PREFIX = ".dipfit-staging-"
-_RESERVED = (MANIFEST_NAME, LOCK_NAME)
+#: The visible note in a folder whose run was killed while it moved its files in.
+INCOMPLETE_NAME = "INCOMPLETE.txt"
+#: The first line of that note (a file of that name without it is the user's, and kept).
+_INCOMPLETE_MARK = "dipfit: this folder mixes the files of two runs"
+_RESERVED = (MANIFEST_NAME, LOCK_NAME, INCOMPLETE_NAME)
 #: errno values that mean "this folder cannot take the results" rather than a bug.
 _WRITE_ERRORS = {errno.ENOSPC, errno.EROFS, errno.EACCES, errno.EPERM, errno.EIO, errno.EFBIG,
                  getattr(errno, "EDQUOT", errno.ENOSPC)}
@@ -455,8 +464,11 @@ class OutputFolder:
         name = pending.get("staging")
         staging = self.out / name if isinstance(name, str) and name.startswith(STAGING_PREFIX) else None
         files = {r: e for r, e in ((_safe_relative(k), v) for k, v in dict(pending.get("files", {})).items()) if r}
-        if staging is None or not staging.is_dir():
-            return  # the staging folder is gone: keep the manifest listing old and new files
+        if staging is None or not staging.is_dir():  # gone: the manifest keeps listing old and new files
+            warnings.warn(f"{self.out}: the last run into this folder (`{pending.get('command')}`) did not finish "
+                          "moving its results in and left a mix of two runs' files; this run replaces them",
+                          DipfitWarning, stacklevel=4)
+            return
         remove = [r for r in (_safe_relative(k) for k in pending.get("remove", []))
                   if r and self._unchanged(manifest, r)]
         folders = [f for f in (_safe_relative(k) for k in pending.get("folders", [])) if f]
@@ -468,6 +480,33 @@ class OutputFolder:
             return  # best effort: the manifest still lists old and new files as dipfit's
         _write_json_atomic(self.out / MANIFEST_NAME, {**self._manifest_header(pending.get("command")),
                                                      "files": files, "folders": folders, "complete": True})
+        self._remove_incomplete_note()
+        warnings.warn(f"{self.out}: the last run into this folder (`{pending.get('command')}`) did not finish "
+                      "moving its results in; this run completed that move first", DipfitWarning, stacklevel=4)
+
+    def _write_incomplete_note(self) -> None:
+        """``INCOMPLETE.txt``, visible for as long as the files are being moved in (a user's file of
+        that name is left alone)."""
+        note = self.out / INCOMPLETE_NAME
+        if (note.exists() or note.is_symlink()) and not self._incomplete_note_is_ours():
+            return
+        write_atomic(note, f"{_INCOMPLETE_MARK}.\n\nThe run `{self.command}` was stopped while it moved its "
+                     "results into this folder: some files here are from that run, some from the run before.\n"
+                     "Run a dipfit command into this folder again (the same command, say): it completes the move "
+                     "first and removes this file.\n")
+
+    def _incomplete_note_is_ours(self) -> bool:
+        note = self.out / INCOMPLETE_NAME
+        try:
+            return note.is_file() and not note.is_symlink() and note.read_text(
+                encoding="utf-8", errors="replace").startswith(_INCOMPLETE_MARK)
+        except OSError:
+            return False
+
+    def _remove_incomplete_note(self) -> None:
+        if self._incomplete_note_is_ours():
+            with contextlib.suppress(OSError):
+                (self.out / INCOMPLETE_NAME).unlink()
 
     def _unchanged(self, manifest: dict, rel: str) -> bool:
         """Whether ``out/rel`` is still the file ``manifest`` records (a file edited since is kept)."""
@@ -536,10 +575,12 @@ class OutputFolder:
             "pending": {"staging": staging.name, "files": entries, "folders": folders, "remove": remove,
                         "command": self.command}})
         self._moving = True
+        self._write_incomplete_note()
         _move_in(out, staging, files, remove, set(old["folders"]) - needed, blocking)
         _write_json_atomic(out / MANIFEST_NAME, {**self._manifest_header(), "files": entries,
                                                  "folders": [f for f in folders if (out / f).is_dir()],
                                                  "complete": True})
+        self._remove_incomplete_note()
         self._moving = False
         shutil.rmtree(staging, ignore_errors=True)
         self.staging = None
