@@ -234,3 +234,16 @@ def test_the_cut_of_a_long_line_counts_what_it_leaves_out():
     count, tail = rest.split(" characters ...] ", 1)
     assert text.startswith(head) and text.endswith(tail)
     assert len(head) + int(count) + len(tail) == len(text) and len(line) <= MAX_LINE + 40
+
+
+def test_an_os_error_outside_out_does_not_blame_out(tmp_path):
+    import errno
+
+    from dipfit.cli import _os_error_line
+
+    home = tmp_path / "home" / ".config" / "x"
+    line = _os_error_line(OSError(errno.EROFS, "Read-only file system", str(home)), str(tmp_path / "out"))
+    assert "--out" in line and "choose another --out" not in line and str(home.parent) in line
+    inside = _os_error_line(OSError(errno.EACCES, "Permission denied", str(tmp_path / "out" / "a.csv")),
+                            str(tmp_path / "out"))
+    assert inside.endswith("choose another --out")

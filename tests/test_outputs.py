@@ -635,3 +635,18 @@ def test_a_move_that_fails_half_way_is_one_line_and_the_next_run_finishes_it(tmp
         assert all((out / n).read_text() == "new" for n in ("a.txt", "b.txt", "c.txt"))
         (staging / "d.txt").write_text("next")
     assert {p.name for p in out.iterdir()} == {"d.txt", MANIFEST_NAME}
+
+
+def test_an_unwritable_parent_of_out_is_the_folder_named(tmp_path, monkeypatch):
+    # Before: "OUT/a/b: cannot create the output folder (Read-only file system)", naming a folder
+    # that does not exist rather than the one that refuses it.
+    import errno
+
+    def read_only(self, *args, **kwargs):
+        raise OSError(errno.EROFS, "Read-only file system", str(self))
+
+    monkeypatch.setattr(Path, "mkdir", read_only)
+    with pytest.raises(OutputError) as info:
+        run(tmp_path / "a" / "b", {"x.txt": "x"})
+    assert str(info.value).startswith(f"{tmp_path}: cannot create the output folder {tmp_path / 'a' / 'b'} in it")
+    assert f"make {tmp_path} writable" in str(info.value)

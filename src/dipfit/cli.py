@@ -548,13 +548,23 @@ def _cache_command(args: argparse.Namespace) -> int:
     return 0
 
 
-def _os_error_line(exc: OSError) -> str:
-    """An OSError as "FILE: what happened; what to do"."""
+def _os_error_line(exc: OSError, out: str | None = None) -> str:
+    """An OSError as "FILE: what happened; what to do". "choose another --out" only where the file
+    is in ``--out``: a read-only home or folder elsewhere is named as the one to fix."""
     what = exc.strerror or str(exc) or type(exc).__name__
-    hint = {errno.ENOSPC: "free some space or choose another --out",
-            errno.EROFS: "the file system is read-only; choose another --out",
-            errno.EACCES: "check the permissions, or choose another --out",
-            errno.EPERM: "check the permissions, or choose another --out",
+    inside = False
+    if exc.filename and out:
+        try:
+            inside = Path(exc.filename).resolve().is_relative_to(Path(out).resolve())
+        except (OSError, ValueError):
+            inside = False
+    folder = Path(exc.filename).parent if exc.filename else None
+    other = ("choose another --out" if inside or folder is None
+             else f"this is not in --out: make {folder} writable, or point the setting that chose it elsewhere")
+    hint = {errno.ENOSPC: f"free some space or {other}" if inside or folder is None else f"free some space in {folder}",
+            errno.EROFS: f"the file system is read-only; {other}",
+            errno.EACCES: f"check the permissions, or {other}",
+            errno.EPERM: f"check the permissions, or {other}",
             errno.ENOENT: "check the path",
             errno.ENAMETOOLONG: "choose a shorter path",
             errno.ELOOP: "a symbolic link points back at itself; fix it"}.get(exc.errno)
@@ -649,7 +659,7 @@ def main(argv: Sequence[str] | None = None) -> int:
               "fewer --jobs) or use a machine with more memory", file=sys.stderr)
         return 2
     except OSError as exc:
-        print(f"{name}: error: {_one_line(_os_error_line(exc))}", file=sys.stderr)
+        print(f"{name}: error: {_one_line(_os_error_line(exc, getattr(args, 'out', None)))}", file=sys.stderr)
         return 2
     finally:
         if previous is not None:

@@ -327,6 +327,10 @@ class OutputFolder:
         try:
             out.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
+            parent = next((p for p in out.parents if p.is_dir()), None) if missing else None
+            if parent is not None and exc.errno in (errno.EROFS, errno.EACCES, errno.EPERM):
+                raise OutputError(f"{parent}: cannot create the output folder {out} in it ({exc.strerror}); "
+                                  f"choose another --out, or make {parent} writable") from None
             raise OutputError(f"{out}: cannot create the output folder ({exc.strerror}); "
                               "choose another --out") from None
         self._created = missing  # deepest first
