@@ -504,8 +504,9 @@ def build_parser() -> argparse.ArgumentParser:
     cache = commands.add_parser(
         "cache", help="show or empty the cache of compiled model code",
         description="dipfit compiles the closed loop and the fit's blocks to C once and keeps the libraries "
-                    "in $DIPFIT_CACHE_DIR or ~/.cache/dipfit. 'info' shows the folder and its size; 'clear' "
-                    "deletes the libraries dipfit wrote there (nothing else).")
+                    "in $DIPFIT_CACHE_DIR or the user cache folder ($XDG_CACHE_HOME/dipfit or ~/.cache/dipfit "
+                    "on Linux). 'info' shows the folder, its size and any damaged library; 'clear' deletes "
+                    "the libraries dipfit wrote there (nothing else).")
     cache.add_argument("action", choices=["info", "clear"])
     cache.set_defaults(run=_cache_command)
     return parser
@@ -531,22 +532,39 @@ class _progress:
 def _cache_command(args: argparse.Namespace) -> int:
     from dipfit._compile import cache_info, clear_cache
 
+    info = cache_info()
+    if info["problem"]:
+        raise CommandError(f"{info['folder']}: the compiled-code cache folder {info['problem']}; set "
+                           "DIPFIT_CACHE_DIR to another folder")
     if args.action == "clear":
         removed = clear_cache()
-        print(f"removed {removed} compiled libraries from {cache_info()['folder']}")
-    else:
-        info = cache_info()
-        print(f"{info['folder']}: {info['libraries']} compiled libraries, {info['bytes'] / 1e6:.1f} MB")
+        print(f"removed {removed} compiled libraries from {info['folder']}")
+        return 0
+    damaged = info["damaged"]
+    print(f"{info['folder']}: {info['libraries']} compiled libraries, {info['bytes'] / 1e6:.1f} MB"
+          f"{f', {len(damaged)} damaged (built again when next used)' if damaged else ''}")
+    for file, damage in damaged.items():
+        print(_one_line(f"{Path(info['folder']) / file}: damaged: {damage}"))
     return 0
 
 
-def _os_error_line(exc: OSError) -> str:
-    """An OSError as "FILE: what happened; what to do"."""
+def _os_error_line(exc: OSError, out: str | None = None) -> str:
+    """An OSError as "FILE: what happened; what to do". "choose another --out" only where the file
+    is in ``--out``: a read-only home or folder elsewhere is named as the one to fix."""
     what = exc.strerror or str(exc) or type(exc).__name__
-    hint = {errno.ENOSPC: "free some space or choose another --out",
-            errno.EROFS: "the file system is read-only; choose another --out",
-            errno.EACCES: "check the permissions, or choose another --out",
-            errno.EPERM: "check the permissions, or choose another --out",
+    inside = False
+    if exc.filename and out:
+        try:
+            inside = Path(exc.filename).resolve().is_relative_to(Path(out).resolve())
+        except (OSError, ValueError):
+            inside = False
+    folder = Path(exc.filename).parent if exc.filename else None
+    other = ("choose another --out" if inside or folder is None
+             else f"this is not in --out: make {folder} writable, or point the setting that chose it elsewhere")
+    hint = {errno.ENOSPC: f"free some space or {other}" if inside or folder is None else f"free some space in {folder}",
+            errno.EROFS: f"the file system is read-only; {other}",
+            errno.EACCES: f"check the permissions, or {other}",
+            errno.EPERM: f"check the permissions, or {other}",
             errno.ENOENT: "check the path",
             errno.ENAMETOOLONG: "choose a shorter path",
             errno.ELOOP: "a symbolic link points back at itself; fix it"}.get(exc.errno)
@@ -641,7 +659,7 @@ def main(argv: Sequence[str] | None = None) -> int:
               "fewer --jobs) or use a machine with more memory", file=sys.stderr)
         return 2
     except OSError as exc:
-        print(f"{name}: error: {_one_line(_os_error_line(exc))}", file=sys.stderr)
+        print(f"{name}: error: {_one_line(_os_error_line(exc, getattr(args, 'out', None)))}", file=sys.stderr)
         return 2
     finally:
         if previous is not None:
