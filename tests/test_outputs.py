@@ -541,7 +541,10 @@ def test_ctrl_c_inside_an_ipopt_solve_raises_instead_of_failing_the_step(tmp_pat
         print("returned", result.status)
     """))
     delay = random.Random(12).uniform(0.5, 2.0)
-    result = subprocess.run([sys.executable, str(script), str(delay)], capture_output=True, text=True, cwd=tmp_path)
+    # SIGINT restored in the child: a shell's background job (CI's, a nohup run) ignores it, and
+    # a Python started with SIGINT ignored never raises KeyboardInterrupt.
+    result = subprocess.run([sys.executable, str(script), str(delay)], capture_output=True, text=True, cwd=tmp_path,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     assert result.returncode == 130, result.stdout + result.stderr
     assert float(result.stdout.split()[2]) < delay + 1.0  # stopped at once, not at the end of the solve
     assert "KeyboardInterruptException" not in result.stderr  # CasADi's notice dropped: one line
