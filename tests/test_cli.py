@@ -1,5 +1,6 @@
 """The command line: help, version, and one clear line for bad input."""
 
+import json
 import subprocess
 import sys
 
@@ -234,3 +235,75 @@ def test_the_cut_of_a_long_line_counts_what_it_leaves_out():
     count, tail = rest.split(" characters ...] ", 1)
     assert text.startswith(head) and text.endswith(tail)
     assert len(head) + int(count) + len(tail) == len(text) and len(line) <= MAX_LINE + 40
+
+
+SUBJECT = {"id": "S07", "mass_kg": 68.0, "height_m": 1.72, "foot_length_m": 0.26}
+
+
+def subject_forms(tmp_path, capsys):
+    """The three forms of a subject file (docs/data.md, "Subject files"), each of the same person."""
+    assert main(["body", "--json", "--mass", "68", "--height", "1.72", "--foot-length", "0.26"]) == 0
+    forms = {"flat": SUBJECT, "sidecar": {"subject": SUBJECT, "sampling_rate_hz": 100.0, "source": "lab"},
+             "body-json": json.loads(capsys.readouterr().out)}
+    paths = {}
+    for name, data in forms.items():
+        paths[name] = tmp_path / f"{name}.json"
+        paths[name].write_text(json.dumps(data))
+    return paths
+
+
+def test_every_subject_option_reads_the_three_forms(tmp_path, capsys):
+    from dipfit.io.files import read_subject
+
+    paths = subject_forms(tmp_path, capsys)
+    bodies = {name: read_subject(path).body for name, path in paths.items()}
+    assert bodies["flat"] == bodies["sidecar"] == bodies["body-json"]
+    assert read_subject(paths["flat"]).entry == read_subject(paths["sidecar"]).entry == SUBJECT
+    entry = read_subject(paths["body-json"]).entry  # the body's own measures, named after the file
+    assert entry["id"] == "body-json" and entry["mass_kg"] == pytest.approx(68.0)
+    assert entry["height_m"] == pytest.approx(1.72) and entry["foot_length_m"] == pytest.approx(0.26)
+    for path in paths.values():
+        assert main(["body", "--subject", str(path), "--json"]) == 0
+        assert dipfit.Body.from_json(capsys.readouterr().out) == bodies["flat"]
+    # the table, flat, reaches the body; the explicit body overrides it
+    deleva = tmp_path / "deleva.json"
+    deleva.write_text(json.dumps({**SUBJECT, "table": "deleva"}))
+    assert read_subject(deleva).body == dipfit.Body.from_anthropometrics(68.0, 1.72, foot_length=0.26, table="deleva")
+    both = tmp_path / "both.json"
+    both.write_text(json.dumps({**SUBJECT, "body": bodies["flat"].to_dict()}))
+    assert read_subject(both).explicit and read_subject(both).body == bodies["flat"]
+
+
+def test_simulate_takes_the_flat_subject_import_writes(tmp_path, capsys):
+    # Refused before with "unknown key 'id' (did you mean 'id'?)".
+    path = subject_forms(tmp_path, capsys)["flat"]
+    assert main(["simulate", "--subject", str(path), "--frequencies", "0.5", "--periods", "2",
+                 "--out", str(tmp_path / "sim")]) == 0
+    assert "stayed upright" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    ("data", "words"),
+    [
+        ({"ide": "S07", "mass_kg": 68.0, "height_m": 1.72}, ["unknown key 'ide'", "did you mean 'id'?"]),
+        ({**SUBJECT, "foot_len_m": 0.26}, ["unknown key 'foot_len_m'", "did you mean 'foot_length_m'?"]),
+        ({"subject": SUBJECT, "mass_kg": 68.0}, ["'mass_kg' is given beside 'subject'", "not both"]),
+        ({"id": "S07"}, ["missing ['mass_kg', 'height_m']"]),
+        ({**SUBJECT, "table": "dempster"}, ["table = 'dempster'", "deleva"]),
+        ({**SUBJECT, "mass_kg": "68"}, ["subject.mass_kg = '68'", "must be a number"]),
+        ({}, ["an empty object", "Subject files"]),
+    ],
+)
+def test_a_bad_subject_file_is_one_line_never_suggesting_its_own_key(tmp_path, capsys, data, words):
+    path = tmp_path / "s.json"
+    path.write_text(json.dumps(data))
+    for command in (["body", "--subject", str(path)],
+                    ["simulate", "--subject", str(path), "--out", str(tmp_path / "sim")]):
+        assert main(command) == 2
+        err = capsys.readouterr().err
+        assert len(err.strip().splitlines()) == 1 and str(path) in err, err
+        for word in words:
+            assert word in err, err
+        key = err.split("unknown key ", 1)[-1].split(" ", 1)[0] if "unknown key" in err else None
+        assert key is None or f"did you mean {key}" not in err
+    assert not (tmp_path / "sim").exists()

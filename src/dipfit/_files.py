@@ -146,6 +146,8 @@ def read_text(path: str | Path, *, what: str = "file", limit: int | None = None,
 
 
 def did_you_mean(name: str, choices, cutoff: float = 0.6) -> str:
-    """" (did you mean 'x'?)" when ``name`` is close to one of ``choices``, else ""."""
-    close = difflib.get_close_matches(str(name), [str(c) for c in choices], n=1, cutoff=cutoff)
+    """" (did you mean 'x'?)" when ``name`` is close to one of ``choices`` other than itself, else ""
+    (a key refused where it does not belong is never told it meant itself)."""
+    close = difflib.get_close_matches(str(name), [str(c) for c in choices if str(c) != str(name)], n=1,
+                                      cutoff=cutoff)
     return f" (did you mean {close[0]!r}?)" if close else ""

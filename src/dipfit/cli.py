@@ -37,6 +37,10 @@ PRODUCES = {
 }
 
 
+#: --help of --subject (body, simulate, import): one file format, described once.
+SUBJECT_HELP = ("subject JSON: id, mass_kg, height_m, foot_length_m (optionally table, body), a trial sidecar, "
+                "or `dipfit body --json`'s output (docs/data.md, 'Subject files')")
+
 #: --help of --trust-posture (analyze, fit).
 TRUST_POSTURE_HELP = ("read angles that look like degrees (a posture or a head motion no one standing makes, "
                       "mended by numpy.radians) or a head_m of reversed sign with a warning instead of refusing "
@@ -81,7 +85,9 @@ def _body_command(args: argparse.Namespace) -> int:
         if given:  # the file's body would be printed and the options dropped without a word
             raise CommandError(f"--subject {args.subject} and {', '.join(given)}: the file gives the whole body; "
                                "use one or the other")
-        body = Body.from_json(Path(args.subject))
+        from dipfit.io.files import load_subject
+
+        body = load_subject(args.subject)
     else:
         body = Body.from_anthropometrics(PAPER_SUBJECT["mass"] if args.mass is None else args.mass,
                                          PAPER_SUBJECT["height"] if args.height is None else args.height,
@@ -358,7 +364,7 @@ def _import_command(args: argparse.Namespace) -> int:
                 from None
     if args.subject is None:
         raise CommandError(f"{args.file}: the subject is needed: --subject FILE.json with mass_kg, height_m and "
-                           "foot_length_m (a trial sidecar works too)")
+                           "foot_length_m (a trial sidecar or `dipfit body --json`'s output works too)")
     result = import_trial(args.file, args.out, subject=args.subject, target=args.target, markers=markers or None,
                           forward=args.forward, vertical=args.vertical, frames=frames, side=args.side,
                           knee_flexion_sign=args.knee_flexion_sign, units=args.units)
@@ -388,7 +394,7 @@ def build_parser() -> argparse.ArgumentParser:
     body.add_argument("--height", type=float, help="stature [m] (default 1.80)")
     body.add_argument("--foot-length", type=float, help="foot length [m] (default 0.20)")
     body.add_argument("--table", choices=["winter", "deleva", "deleva-female"], help="segment table (default winter)")
-    body.add_argument("--subject", metavar="FILE", help="JSON file with explicit Body fields instead")
+    body.add_argument("--subject", metavar="FILE", help=SUBJECT_HELP + "; instead of --mass, --height, --foot-length")
     body.add_argument("--json", action="store_true", help="print JSON (readable by --subject)")
     body.set_defaults(run=_body_command)
 
@@ -407,7 +413,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="passive joints: the paper's linear spring-damper (linear, default), Riener and Edrich's "
                           "measured moment-angle curves (riener-edrich) or a cubic spring with speed-dependent "
                           "damping (cubic); docs/controller.md, 'Nonlinear passive joints'")
-    sim.add_argument("--subject", metavar="FILE", help="subject JSON (trial sidecar or `dipfit body --json`)")
+    sim.add_argument("--subject", metavar="FILE", help=SUBJECT_HELP + " (default: the paper's subject)")
     sim.add_argument("--gains", metavar="FILE", help="gains JSON: kp, kd, stiffness, damping as [ankle, hip] "
                                                      "(default: the subject's own, Gains.default_for)")
     sim.add_argument("--frequencies", type=_frequencies, metavar="F1,F2,...",
@@ -476,8 +482,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "and the net CoP. Nothing is written unless the trial passes every check.")
     imp.add_argument("file", metavar="FILE", help="a .c3d, .trc, .mot or .sto file")
     imp.add_argument("--out", required=True, metavar="TRIAL.csv", help="the trial to write (and its .json)")
-    imp.add_argument("--subject", metavar="FILE.json",
-                     help="the subject: mass_kg, height_m, foot_length_m (or a trial sidecar)")
+    imp.add_argument("--subject", metavar="FILE.json", help=SUBJECT_HELP)
     imp.add_argument("--target", metavar="NAME", help="marker, analog channel (C3D) or column (.mot) of the target")
     imp.add_argument("--markers", metavar="ROLE=LABEL,...",
                      help="map marker roles (ankle, hip, head, shoulder, heel, toe) to labels; A+B averages two")

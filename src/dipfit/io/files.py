@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +14,7 @@ from dipfit.anthropometrics import Body
 from dipfit.controller import GAIN_NAMES, Gains
 from dipfit.errors import BodyError, DataError
 
-__all__ = ["load_gains", "load_subject", "read_json", "subject_from", "write_table"]
+__all__ = ["Subject", "load_gains", "load_subject", "read_json", "read_subject", "subject_from", "write_table"]
 
 
 #: Largest JSON file read [bytes]: a subject, gains or sidecar file is a few hundred bytes.
@@ -72,10 +73,174 @@ def _unique_keys(pairs):
     return dict(pairs)
 
 
+#: Keys of a trial sidecar and of its ``subject`` entry (``table``: the segment table the body is
+#: scaled from, ``winter`` when left out).
+SIDECAR_KEYS = ("subject", "sampling_rate_hz", "source", "body")
+SUBJECT_KEYS = ("id", "mass_kg", "height_m", "foot_length_m", "table")
+BODY_KEYS = {"legs": ("mass", "length", "com", "inertia"), "trunk": ("mass", "length", "com", "inertia"),
+             "foot": ("mass", "com_x", "ankle_height", "heel", "toe")}
+
+#: Where the subject file's three forms are described, for the messages.
+SUBJECT_DOCS = "docs/data.md, 'Subject files'"
+
+
+def _unknown(path, where: str, data: dict, allowed, *, fix: str = "") -> None:
+    """Refuse keys dipfit does not know: a misspelt one (``foot_len_m``) would be ignored and a
+    default used in its place, a plausible-looking wrong result."""
+    unknown = [k for k in data if k not in allowed]
+    if unknown:
+        key = unknown[0]
+        raise DataError(f"{path}: unknown key {key!r} in {where}{did_you_mean(key, allowed)}; "
+                        f"the keys are {', '.join(allowed)}{fix}")
+
+
+#: Largest relative difference between a sidecar's explicit body mass and its subject.mass_kg:
+#: the published segment tables sum to within 0.1 % of the whole body (de Leva 1996 female:
+#: 99.99 %); a scale's reading and a model's segments within 5 %.
+MASS_AGREEMENT = 0.05
+
+
+@dataclass(frozen=True)
+class Subject:
+    """A subject as a ``--subject`` file or a trial sidecar gives it
+    ([`read_subject`][dipfit.io.files.read_subject]).
+
+    Attributes
+    ----------
+    entry : dict
+        What a trial sidecar's ``subject`` holds: ``id``, ``mass_kg`` [kg], ``height_m`` [m],
+        ``foot_length_m`` [m] and, when given, ``table``. For a file of Body fields alone
+        (``dipfit body --json``) they are the body's own (its mass, height and base of support).
+    body : Body
+        The subject's body, SI units: the explicit fields when given, else scaled from the table.
+    explicit : bool
+        True when the body's fields were given (a sidecar then keeps them as its ``body``).
+    """
+
+    entry: dict
+    body: Body
+    explicit: bool
+
+
+def _form(data: dict, path) -> tuple[dict | None, object]:
+    """The subject entry (None if absent) and the explicit body (None if absent) of any of the
+    three forms: flat, nested as a trial sidecar, or the Body fields of ``dipfit body --json``."""
+    fix = f" ({SUBJECT_DOCS})"
+    if "subject" in data or any(k in data for k in ("sampling_rate_hz", "source")):  # a trial sidecar
+        flat = [k for k in data if k in SUBJECT_KEYS]
+        if flat:
+            raise DataError(f"{path}: {flat[0]!r} is given beside 'subject'; give the subject's keys either at the "
+                            f"top level or inside 'subject', not both{fix}")
+        _unknown(path, "the sidecar", data, SIDECAR_KEYS, fix=fix)
+        subject = data.get("subject")
+        if subject is not None and not isinstance(subject, dict):
+            raise DataError(f"{path}: 'subject' must be an object with mass_kg, height_m, foot_length_m")
+        return subject, data.get("body")
+    if data and all(k in BODY_KEYS for k in data):  # dipfit body --json
+        return None, data
+    if not any(k in data for k in (*SUBJECT_KEYS, "body")):
+        key = next(iter(data), None)
+        what = f"unknown key {key!r}{did_you_mean(key, (*SUBJECT_KEYS, *BODY_KEYS, 'subject'))}" if key \
+            else "an empty object"
+        raise DataError(f"{path}: {what}; a subject file gives id, mass_kg, height_m, foot_length_m (and "
+                        f"optionally table or body), or is a trial sidecar, or is `dipfit body --json`'s output{fix}")
+    _unknown(path, "the subject", data, (*SUBJECT_KEYS, "body"), fix=fix)
+    return {k: v for k, v in data.items() if k != "body"}, data.get("body")
+
+
+def _subject(data: dict, path) -> Subject:
+    entry, explicit = _form(data, path)
+    if entry is not None:
+        _unknown(path, "subject", entry, SUBJECT_KEYS, fix=f" ({SUBJECT_DOCS})")
+        for key in ("mass_kg", "height_m", "foot_length_m"):
+            value = entry.get(key)
+            if isinstance(value, bool) or (value is not None and not isinstance(value, int | float)):
+                raise DataError(f"{path}: subject.{key} = {value!r}: must be a number "
+                                f"({'kg' if key == 'mass_kg' else 'm'})")
+        for key in ("id", "table"):
+            if key in entry and not isinstance(entry[key], str):
+                raise DataError(f"{path}: subject.{key} = {entry[key]!r}: must be text"
+                                + ("" if key == "id" else ", one of winter, deleva, deleva-female"))
+    if explicit is not None:
+        if isinstance(explicit, dict):
+            where = "body" if entry is not None or "body" in data else None
+            _unknown(path, where or "the body", explicit, tuple(BODY_KEYS))
+            for part, fields in BODY_KEYS.items():
+                if isinstance(explicit.get(part), dict):
+                    _unknown(path, f"{where}.{part}" if where else part, explicit[part], fields)
+        body = Body.from_dict(explicit, source=f"{path}: body" if "body" in data else str(path))
+        stated = (entry or {}).get("mass_kg")
+        if isinstance(stated, int | float) and not isinstance(stated, bool) and stated > 0 \
+                and abs(body.mass - stated) > MASS_AGREEMENT * stated:
+            # Both given, they must describe one person (measured before: a 5000 kg trunk beside
+            # subject.mass_kg = 75 was analysed as 9354 N m of ankle torque).
+            raise DataError(f"{path}: the body's segments weigh {body.mass:.4g} kg but subject.mass_kg is "
+                            f"{stated:g} kg; fix the one that is wrong (they must agree within "
+                            f"{100 * MASS_AGREEMENT:g} %)")
+        derived = {"mass_kg": round(body.mass, 6), "height_m": round(body.height, 6),
+                   "foot_length_m": round(body.foot.length, 6)}
+        return Subject({**derived, **(entry or {})}, body, True)
+    if entry is None:
+        raise DataError(f"{path}: 'subject' is missing; add mass_kg, height_m and foot_length_m")
+    missing = [k for k in ("mass_kg", "height_m") if k not in entry]
+    if missing:
+        raise DataError(f"{path}: subject is missing {missing}; add them (kg, m)")
+    body = Body.from_anthropometrics(entry["mass_kg"], entry["height_m"], foot_length=entry.get("foot_length_m"),
+                                     table=entry.get("table", "winter"))
+    return Subject(dict(entry), body, False)
+
+
+def read_subject(source, *, name: str | None = None) -> Subject:
+    """The subject of a ``--subject`` file, in any of its three forms (docs/data.md, "Subject files").
+
+    The one reader of subject files: ``dipfit import``, ``dipfit simulate`` and ``dipfit body``
+    use it, and a trial's sidecar is read by it too. The forms:
+
+    - flat: ``{"id", "mass_kg", "height_m", "foot_length_m"}``, optionally ``"table"``
+      (``winter``, ``deleva`` or ``deleva-female``) and ``"body"`` (explicit Body fields that
+      then override the table);
+    - a trial sidecar: ``{"subject": {...as above...}, "body": ..., "sampling_rate_hz": ...,
+      "source": ...}``;
+    - the Body fields alone (``{"legs", "trunk", "foot"}``, what ``dipfit body --json`` prints).
+
+    Unknown keys are refused with a did-you-mean; an explicit body must weigh what ``mass_kg``
+    says (within ``MASS_AGREEMENT``).
+
+    Parameters
+    ----------
+    source : str, Path or dict
+        The JSON file, or its already-parsed object.
+    name : str, optional
+        What to call ``source`` in messages when it is a dict (default ``"subject"``).
+
+    Returns
+    -------
+    Subject
+        The sidecar's subject entry (``id`` from the file's name when not given), the body and
+        whether its fields were explicit.
+
+    Raises
+    ------
+    DataError
+        If the file cannot be read as JSON, has an unknown key, gives the subject twice, lacks the
+        mass or height, gives a value that is not a number, or describes an impossible body.
+    """
+    if isinstance(source, Mapping):
+        data, path = dict(source), name or "subject"
+    else:
+        data, path = read_json(source), source
+    try:
+        subject = _subject(data, path)
+    except BodyError as exc:
+        message = str(exc)
+        raise DataError(message if message.startswith(str(path)) else f"{path}: {message}") from None
+    if "id" not in subject.entry and not isinstance(source, Mapping):
+        subject.entry["id"] = Path(source).stem
+    return subject
+
+
 def load_subject(path: str | Path) -> Body:
-    """A Body from a JSON file: either explicit Body fields (``dipfit body --json``) or a trial
-    sidecar (``{"subject": {"mass_kg", "height_m", "foot_length_m"}, ...}``, optionally with a
-    ``"body"`` entry of explicit fields that overrides the tables).
+    """A Body from a subject JSON file in any of its forms ([`read_subject`][dipfit.io.files.read_subject]).
 
     Parameters
     ----------
@@ -90,47 +255,19 @@ def load_subject(path: str | Path) -> Body:
     Raises
     ------
     DataError
-        If the file cannot be read as JSON ([`read_json`][dipfit.io.files.read_json]), has an
-        unknown key, lacks the subject's mass or height, or describes an impossible body.
+        If [`read_subject`][dipfit.io.files.read_subject] refuses the file.
     """
-    return subject_from(read_json(path), path)
-
-
-#: Keys of a trial sidecar and of its ``subject`` entry.
-SIDECAR_KEYS = ("subject", "sampling_rate_hz", "source", "body")
-SUBJECT_KEYS = ("id", "mass_kg", "height_m", "foot_length_m")
-BODY_KEYS = {"legs": ("mass", "length", "com", "inertia"), "trunk": ("mass", "length", "com", "inertia"),
-             "foot": ("mass", "com_x", "ankle_height", "heel", "toe")}
-
-
-def _unknown(path, where: str, data: dict, allowed) -> None:
-    """Refuse keys dipfit does not know: a misspelt one (``foot_len_m``) would be ignored and a
-    default used in its place, a plausible-looking wrong result."""
-    unknown = [k for k in data if k not in allowed]
-    if unknown:
-        key = unknown[0]
-        raise DataError(f"{path}: unknown key {key!r} in {where}{did_you_mean(key, allowed)}; "
-                        f"the keys are {', '.join(allowed)}")
-
-
-#: Largest relative difference between a sidecar's explicit body mass and its subject.mass_kg:
-#: the published segment tables sum to within 0.1 % of the whole body (de Leva 1996 female:
-#: 99.99 %); a scale's reading and a model's segments within 5 %.
-MASS_AGREEMENT = 0.05
+    return read_subject(path).body
 
 
 def subject_from(data: dict, path: str | Path) -> Body:
-    """The Body of an already-parsed subject JSON (see [`load_subject`][dipfit.io.files.load_subject]).
-
-    Unknown keys are refused with a did-you-mean, at the top level of a sidecar, in its
-    ``subject`` and in its ``body``.
+    """The Body of an already-parsed subject JSON, in any of the forms
+    [`read_subject`][dipfit.io.files.read_subject] reads.
 
     Parameters
     ----------
     data : dict
-        The parsed JSON: a trial sidecar (``subject`` with ``mass_kg`` [kg], ``height_m`` [m]
-        and optionally ``foot_length_m`` [m], built from the tables; or ``body``, explicit
-        fields, which takes precedence) or the Body fields ``legs``, ``trunk`` and ``foot``.
+        The parsed JSON: a trial sidecar, a flat subject or the Body fields.
     path : str or Path
         The file the data came from, for messages.
 
@@ -145,56 +282,7 @@ def subject_from(data: dict, path: str | Path) -> Body:
         On an unknown key, a missing mass or height, a value that is not a number, or an
         impossible body (a ``BodyError`` is turned into a DataError naming ``path``).
     """
-    try:
-        if "body" in data or "subject" in data:
-            _unknown(path, "the sidecar", data, SIDECAR_KEYS)
-        if "body" in data:
-            body = data["body"]
-            if isinstance(body, dict):
-                _unknown(path, "body", body, tuple(BODY_KEYS))
-                for part, fields in BODY_KEYS.items():
-                    if isinstance(body.get(part), dict):
-                        _unknown(path, f"body.{part}", body[part], fields)
-            explicit = Body.from_dict(body, source=f"{path}: body")
-            stated = data.get("subject", {}).get("mass_kg") if isinstance(data.get("subject"), dict) else None
-            if isinstance(stated, int | float) and not isinstance(stated, bool) and stated > 0 \
-                    and abs(explicit.mass - stated) > MASS_AGREEMENT * stated:
-                # Both given, they must describe one person (measured before: a 5000 kg trunk beside
-                # subject.mass_kg = 75 was analysed as 9354 N m of ankle torque).
-                raise DataError(f"{path}: the body's segments weigh {explicit.mass:.4g} kg but subject.mass_kg is "
-                                f"{stated:g} kg; fix the one that is wrong (they must agree within "
-                                f"{100 * MASS_AGREEMENT:g} %)")
-            return explicit
-        if "subject" in data:
-            subject = data["subject"]
-            if not isinstance(subject, dict):
-                raise DataError(f"{path}: 'subject' must be an object with mass_kg, height_m, foot_length_m")
-            _unknown(path, "subject", subject, SUBJECT_KEYS)
-            missing = [k for k in ("mass_kg", "height_m") if k not in subject]
-            if missing:
-                raise DataError(f"{path}: subject is missing {missing}; add them (kg, m)")
-            for key in ("mass_kg", "height_m", "foot_length_m"):
-                value = subject.get(key)
-                if isinstance(value, bool) or (value is not None and not isinstance(value, int | float)):
-                    raise DataError(f"{path}: subject.{key} = {value!r}: must be a number "
-                                    f"({'kg' if key == 'mass_kg' else 'm'})")
-            return Body.from_anthropometrics(subject["mass_kg"], subject["height_m"],
-                                             foot_length=subject.get("foot_length_m"))
-        if isinstance(data, dict):
-            stray = [k for k in data if k not in BODY_KEYS]
-            if stray:
-                key = stray[0]
-                hint = did_you_mean(key, (*BODY_KEYS, *SIDECAR_KEYS, *SUBJECT_KEYS))
-                raise DataError(f"{path}: unknown key {key!r}{hint}; a subject file holds either "
-                                "'subject' (mass_kg, height_m, foot_length_m) as a trial sidecar does, or "
-                                "the Body fields legs, trunk and foot as `dipfit body --json` writes them")
-            for part, fields in BODY_KEYS.items():
-                if isinstance(data.get(part), dict):
-                    _unknown(path, part, data[part], fields)
-        return Body.from_dict(data, source=str(path))
-    except BodyError as exc:
-        message = str(exc)
-        raise DataError(message if message.startswith(str(path)) else f"{path}: {message}") from None
+    return read_subject(data, name=str(path)).body
 
 
 def load_gains(path: str | Path) -> Gains:

@@ -29,7 +29,7 @@ from dipfit.anthropometrics import Body
 from dipfit.errors import DataError
 from dipfit.io._atomic import commit, temporary_beside
 from dipfit.io.c3d import LabRecording, read_c3d
-from dipfit.io.files import read_json, subject_from
+from dipfit.io.files import read_subject
 from dipfit.io.opensim import read_mot, read_trc
 from dipfit.io.trial import read_trial, write_trial
 
@@ -62,21 +62,17 @@ class ImportResult:
 
 
 def _subject(subject, where: str) -> tuple[dict, Body | None]:
-    """The sidecar's subject entry, and the explicit body if one is given, from a dict or a JSON file."""
+    """The sidecar's subject entry, and the explicit body if one is given, from a dict or a JSON
+    file in any form [`read_subject`][dipfit.io.files.read_subject] reads (the checks a trial's
+    sidecar gets: an impossible body is refused here)."""
     if isinstance(subject, str | Path):
-        data = read_json(subject)
-        where = str(subject)
+        read = read_subject(subject)
     elif isinstance(subject, Mapping):
-        data = dict(subject)
+        read = read_subject(subject, name=where)
+        read.entry.setdefault("id", Path(where).stem)
     else:
         raise DataError(f"{where}: the subject is needed (mass_kg, height_m, foot_length_m): pass --subject FILE.json")
-    meta = data if "subject" in data or "body" in data else {"subject": data}
-    body = subject_from(meta, where)  # the checks a trial's sidecar gets: an impossible body is refused here
-    if "subject" not in meta:
-        raise DataError(f"{where}: a 'subject' entry (id, mass_kg, height_m, foot_length_m) is needed beside 'body'")
-    entry = dict(meta["subject"])
-    entry.setdefault("id", Path(where).stem)
-    return entry, (body if "body" in meta else None)
+    return dict(read.entry), (read.body if read.explicit else None)
 
 
 def read_lab_file(path: str | Path, *, markers: Mapping | None = None, target: str | None = None,
