@@ -5,7 +5,7 @@ trials, and the output folders the commands write.
 - [`dipfit.io.files`][dipfit.io.files]: subject and gains JSON, CSV tables;
 - [`dipfit.io.outputs`][dipfit.io.outputs]: output folders written all-or-nothing;
 - [`dipfit.io.c3d`][dipfit.io.c3d], [`dipfit.io.forceplate`][dipfit.io.forceplate],
-  [`dipfit.io.static`][dipfit.io.static]: lab files.
+  [`dipfit.io.static`][dipfit.io.static], [`dipfit.io.tables`][dipfit.io.tables]: lab files.
 
 Names are imported when first used (as in ``dipfit`` itself): ``dipfit simulate`` writes its
 tables and folders without importing pandas, which only the trial format needs (0.3 s).
@@ -28,7 +28,7 @@ _NAMES = {
 }
 
 #: The sub-modules, reachable as attributes once imported (``dipfit.io.trial``).
-_MODULES = ("c3d", "files", "forceplate", "lab", "markers", "opensim", "outputs", "static", "trial")
+_MODULES = ("c3d", "files", "forceplate", "lab", "markers", "opensim", "outputs", "static", "tables", "trial")
 
 __all__ = sorted(_NAMES)
 

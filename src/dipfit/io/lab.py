@@ -31,12 +31,15 @@ from dipfit.io._atomic import commit, temporary_beside
 from dipfit.io.c3d import LabRecording, read_c3d
 from dipfit.io.files import read_subject
 from dipfit.io.opensim import read_mot, read_trc
+from dipfit.io.tables import SUFFIXES as TABLE_SUFFIXES
+from dipfit.io.tables import TableMap, read_table
 from dipfit.io.trial import read_trial, write_trial
 
 __all__ = ["SUFFIXES", "ImportResult", "import_trial", "read_lab_file"]
 
-#: File types ``dipfit import`` reads.
-SUFFIXES = (".c3d", ".trc", ".mot", ".sto")
+#: File types ``dipfit import`` reads: C3D, OpenSim, and a lab's own tables
+#: ([`read_table`][dipfit.io.tables.read_table]).
+SUFFIXES = (".c3d", ".trc", ".mot", ".sto", *TABLE_SUFFIXES)
 
 
 @dataclass(frozen=True)
@@ -78,8 +81,9 @@ def _subject(subject, where: str) -> tuple[dict, Body | None]:
 def read_lab_file(path: str | Path, *, markers: Mapping | None = None, target: str | None = None,
                   forward: str | None = None, vertical: str | None = None, frames: tuple[int, int] | None = None,
                   body_mass: float | None = None, side: str = "both", knee_flexion_sign: int = 1,
-                  units: str | None = None) -> LabRecording:
-    """Read a ``.c3d``, ``.trc``, ``.mot`` or ``.sto`` file by its suffix (options as the readers').
+                  units: str | None = None, table: TableMap | None = None) -> LabRecording:
+    """Read a ``.c3d``, ``.trc``, ``.mot``, ``.sto`` file or a lab table (``.csv``, ``.tsv``,
+    ``.txt``, ``.xlsx``) by its suffix (options as the readers').
 
     Parameters
     ----------
@@ -95,6 +99,9 @@ def read_lab_file(path: str | Path, *, markers: Mapping | None = None, target: s
         As [`read_mot`][dipfit.io.opensim.read_mot]; ignored for marker files.
     units : str, optional
         A C3D file's length unit where POINT:UNITS is missing or wrong; C3D files only.
+    table : TableMap, optional
+        A lab table's columns, units and conventions ([`TableMap`][dipfit.io.tables.TableMap]);
+        needed for a table, refused for the other files.
 
     Returns
     -------
@@ -109,6 +116,21 @@ def read_lab_file(path: str | Path, *, markers: Mapping | None = None, target: s
     """
     path = Path(path)
     suffix = path.suffix.lower()
+    if suffix in TABLE_SUFFIXES:
+        extra = [name for name, value in (("markers", markers), ("forward", forward), ("vertical", vertical),
+                                          ("target", target)) if value is not None]
+        if side != "both" or knee_flexion_sign != 1:
+            extra.append("side" if side != "both" else "knee-flexion-sign")
+        if extra:
+            raise DataError(f"{path}: --{', --'.join(extra)} apply to C3D and OpenSim files; a table names its "
+                            "columns with --columns (target=NAME among them)")
+        if table is None:
+            raise DataError(f"{path}: name the table's columns: --columns time=NAME,ankle=NAME,hip=NAME,target=NAME "
+                            "with --units (e.g. ankle=deg,hip=deg,target=mm), or --map MAP.json")
+        return read_table(path, table, frames=frames)
+    if table is not None:
+        raise DataError(f"{path}: --columns, --map, --sheet, --rate, --ankle-from and --signs apply to tables "
+                        f"({', '.join(TABLE_SUFFIXES)}), not to a {suffix or 'suffix-less'} file")
     if suffix == ".c3d":
         return read_c3d(path, markers=markers, forward=forward, vertical=vertical, frames=frames, target=target,
                         body_mass=body_mass, units=units)
@@ -122,7 +144,8 @@ def read_lab_file(path: str | Path, *, markers: Mapping | None = None, target: s
         if extra:
             raise DataError(f"{path}: {', '.join(extra)} apply to marker files (.c3d, .trc), not to joint angles")
         return read_mot(path, frames=frames, target=target, side=side, knee_flexion_sign=knee_flexion_sign)
-    raise DataError(f"{path}: cannot import a {suffix or 'suffix-less'} file; dipfit imports {', '.join(SUFFIXES)}")
+    raise DataError(f"{path}: cannot import a {suffix or 'suffix-less'} file; dipfit imports {', '.join(SUFFIXES)} "
+                    "(a spreadsheet saves its sheet as .xlsx or .csv)")
 
 
 def _spans(mask: np.ndarray, first: int) -> str:
@@ -173,13 +196,15 @@ def _check_replaceable(out: Path) -> None:
 def import_trial(source: str | Path, out: str | Path, *, subject, target: str | None = None,
                  markers: Mapping | None = None, forward: str | None = None, vertical: str | None = None,
                  frames: tuple[int, int] | None = None, side: str = "both",
-                 knee_flexion_sign: int = 1, units: str | None = None) -> ImportResult:
+                 knee_flexion_sign: int = 1, units: str | None = None,
+                 table: TableMap | None = None) -> ImportResult:
     """Import a laboratory file as a dipfit trial (CSV + JSON sidecar), all or nothing.
 
     Parameters
     ----------
     source : str or Path
-        A ``.c3d``, ``.trc``, ``.mot`` or ``.sto`` file.
+        A ``.c3d``, ``.trc``, ``.mot`` or ``.sto`` file, or a lab table (``.csv``, ``.tsv``,
+        ``.txt``, ``.xlsx``) with ``table``.
     out : str or Path
         The trial CSV to write (``.csv``); its sidecar gets the same stem.
     subject : dict or str or Path
@@ -193,6 +218,8 @@ def import_trial(source: str | Path, out: str | Path, *, subject, target: str | 
         As [`read_mot`][dipfit.io.opensim.read_mot] (joint-angle files only).
     units : str, optional
         A C3D file's length unit where POINT:UNITS is missing or wrong.
+    table : TableMap, optional
+        A lab table's columns, units and conventions (the target among its columns).
 
     Returns
     -------
@@ -210,13 +237,13 @@ def import_trial(source: str | Path, out: str | Path, *, subject, target: str | 
     if out.suffix.lower() != ".csv":
         raise DataError(f"{out}: a trial is a .csv file (with a .json sidecar); give --out NAME.csv")
     entry, body = _subject(subject, str(source))
-    if target is None:
+    if target is None and source.suffix.lower() not in TABLE_SUFFIXES:
         raise DataError(f"{source}: a trial needs its target (target_m): name the marker, analog channel or column "
                         "that holds it (dipfit import --target NAME)")
     mass = entry.get("mass_kg")
     recording = read_lab_file(source, markers=markers, target=target, forward=forward, vertical=vertical,
                               frames=frames, body_mass=mass, side=side, knee_flexion_sign=knee_flexion_sign,
-                              units=units)
+                              units=units, table=table)
     data = recording.data
     notes = list(recording.notes)
     if "cop_m" in data and data.cop_m.isna().any():
@@ -229,13 +256,17 @@ def import_trial(source: str | Path, out: str | Path, *, subject, target: str | 
                 f"{first + end}" if runs else "")
         notes.append(f"cop_m left out: no CoP in {int(missing.sum())} frames ({_spans(missing, first)}){keep}")
         data = data.drop(columns="cop_m")
-    columns = [c for c in ("time_s", "target_m", "ankle_rad", "hip_rad", "head_m", "cop_m") if c in data]
+    columns = [c for c in ("time_s", "target_m", "ankle_rad", "hip_rad", "frequency_hz", "head_m", "cop_m")
+               if c in data]
     trial = pd.DataFrame({c: data[c].to_numpy() for c in columns})
     how = [f"{source.name} read by dipfit import"]
     if recording.axes is not None:
         how.append(f"forward {recording.axes.forward}, vertical {recording.axes.vertical} ({recording.axes.how})")
-    how.append("markers " if recording.axes is not None else "columns ")
-    how[-1] += ", ".join(f"{role}={'+'.join(labels)}" for role, labels in recording.markers.items())
+    if table is not None:
+        how.append(table.describe())
+    else:
+        how.append("markers " if recording.axes is not None else "columns ")
+        how[-1] += ", ".join(f"{role}={'+'.join(labels)}" for role, labels in recording.markers.items())
     if recording.cop is not None and "cop_m" in trial:
         how.append(f"cop_m from force plates {', '.join(map(str, recording.cop.plates_used))} (net CoP, SI)")
     description = "; ".join(how + notes)
@@ -251,6 +282,8 @@ def import_trial(source: str | Path, out: str | Path, *, subject, target: str | 
         except DataError as exc:
             message = str(exc).replace(str(staging.with_suffix(".json")), str(out.with_suffix(".json")))
             message = message.replace(str(staging), str(out))
+            if table is not None:  # the options that convert a table are what mends most of these
+                message += "; check --units, --ankle-from and --signs"
             raise DataError(f"{source}: the imported trial would not be usable: {message}") from None
         commit([(staging.with_suffix(".json"), out.with_suffix(".json")), (staging, out)])
     except OSError as exc:
