@@ -173,11 +173,11 @@ def test_bad_input_is_one_line_and_writes_nothing(tmp_path, capsys, args, words)
 
 
 def test_unknown_file_types_are_refused(tmp_path, capsys):
-    other = tmp_path / "trial.xlsx"
+    other = tmp_path / "trial.xls"  # .xlsx, .csv, .tsv and .txt are lab tables (tests/test_table_import.py)
     other.write_text("x")
     assert main(["import", str(other), "--out", str(tmp_path / "t.csv"), "--subject",
                  str(subject_file(tmp_path)), "--target", "T"]) == 2
-    assert "dipfit imports .c3d, .trc, .mot, .sto" in capsys.readouterr().err
+    assert "dipfit imports .c3d, .trc, .mot, .sto, .csv, .tsv, .txt, .xlsx" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("suffix", [".c3d", ".trc", ".mot"])

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import errno
+import re
 import signal
 import sys
 import warnings
@@ -342,9 +343,71 @@ def _demo_command(args: argparse.Namespace) -> int:
     return 0
 
 
+def _pairs(option: str, text: str | None, example: str, *, number: bool = False) -> dict:
+    """``ROLE=VALUE,...`` as a dict (a value may hold commas: a new pair starts at ``,WORD=``)."""
+    if text is None:
+        return {}
+    out = {}
+    for item in re.split(r",(?=\s*\w+\s*=)", text):
+        role, sep, value = item.partition("=")
+        role, value = role.strip(), value.strip()
+        if not sep or not role or not value:
+            raise CommandError(f"{option} {text!r}: give ROLE=VALUE pairs separated by commas, e.g. {example}")
+        if role in out:
+            raise CommandError(f"{option} {text!r}: {role} is given twice; give it once")
+        if number:
+            try:
+                value = int(value)
+            except ValueError:
+                raise CommandError(f"{option} {text!r}: {role}={value}: give 1 or -1") from None
+        out[role] = value
+    return out
+
+
+def _table_map(args: argparse.Namespace):
+    """The lab table's map from --map and the options that extend or override it (None if none given)."""
+    from dipfit.io.tables import SIGNED_ROLES, TableMap
+
+    units = args.units if args.units is not None and "=" in args.units else None
+    given = [name for name, value in (("--columns", args.columns), ("--map", args.map), ("--units", units),
+                                      ("--sheet", args.sheet), ("--rate", args.rate),
+                                      ("--ankle-from", args.ankle_from), ("--signs", args.signs),
+                                      ("--flip", args.flip)) if value is not None]
+    table = Path(args.file).suffix.lower() in (".csv", ".tsv", ".txt", ".xlsx")
+    if not table:
+        if given:
+            raise CommandError(f"{args.file}: {', '.join(given)} apply to lab tables (.csv, .tsv, .txt, .xlsx); "
+                               "this file's options are --target and --markers")
+        return None
+    if args.units is not None and units is None:
+        raise CommandError(f"--units {args.units!r}: a table's units are ROLE=UNIT pairs, e.g. "
+                           "ankle=deg,hip=deg,target=mm,time=ms")
+    columns = _pairs("--columns", args.columns, "time=Time,ankle=Ankle (deg),hip=Hip (deg),target=Target (mm)")
+    units = _pairs("--units", units, "ankle=deg,hip=deg,target=mm,time=ms")
+    signs = _pairs("--signs", args.signs, "ankle=-1,hip=-1", number=True)
+    for role in (r.strip() for r in (args.flip or "").split(",")):
+        if not role:
+            continue
+        if role not in SIGNED_ROLES:
+            raise CommandError(f"--flip {args.flip!r}: {role!r} has no sign to flip; choose among "
+                               f"{', '.join(SIGNED_ROLES)}")
+        signs[role] = -signs.get(role, 1)
+    if args.map is not None:
+        return TableMap.from_json(args.map, columns=columns, units=units, signs=signs, sheet=args.sheet,
+                                  rate=args.rate, ankle_from=args.ankle_from)
+    if not columns:
+        raise CommandError(f"{args.file}: name the table's columns: --columns time=NAME,ankle=NAME,hip=NAME,"
+                           "target=NAME (with --units, e.g. ankle=deg,hip=deg,target=mm), or --map MAP.json")
+    return TableMap(columns=columns, units=units, signs=signs, sheet=args.sheet, rate=args.rate,
+                    ankle_from=args.ankle_from or "vertical")
+
+
 def _import_command(args: argparse.Namespace) -> int:
     from dipfit.io.lab import import_trial
 
+    table = _table_map(args)
+    if args.units is not None and table is None and args.units not in ("mm", "cm", "m"):
+        raise CommandError(f"--units {args.units!r}: a C3D file's length unit is mm, cm or m")
     markers = {}
     for item in (args.markers or "").split(","):
         if not item.strip():
@@ -367,7 +430,8 @@ def _import_command(args: argparse.Namespace) -> int:
                            "foot_length_m (a trial sidecar or `dipfit body --json`'s output works too)")
     result = import_trial(args.file, args.out, subject=args.subject, target=args.target, markers=markers or None,
                           forward=args.forward, vertical=args.vertical, frames=frames, side=args.side,
-                          knee_flexion_sign=args.knee_flexion_sign, units=args.units)
+                          knee_flexion_sign=args.knee_flexion_sign, units=None if table else args.units,
+                          table=table)
     recording = result.recording
     facing = (f", forward {recording.axes.forward}, vertical {recording.axes.vertical}"
               if recording.axes is not None else "")
@@ -476,11 +540,14 @@ def build_parser() -> argparse.ArgumentParser:
     study.set_defaults(run=_study_command)
 
     imp = commands.add_parser(
-        "import", help="import a C3D or OpenSim (.trc, .mot, .sto) file as a dipfit trial",
-        description="Read markers, force plates or OpenSim joint angles and write a trial (CSV + JSON "
-                    "sidecar) for dipfit analyze and fit: sagittal ankle and hip angles, the target, the head "
-                    "and the net CoP. Nothing is written unless the trial passes every check.")
-    imp.add_argument("file", metavar="FILE", help="a .c3d, .trc, .mot or .sto file")
+        "import", help="import a C3D, OpenSim (.trc, .mot, .sto) or lab table (.csv, .tsv, .txt, .xlsx) as a trial",
+        description="Read markers, force plates, OpenSim joint angles or a lab's own table of joint angles and "
+                    "write a trial (CSV + JSON sidecar) for dipfit analyze and fit: sagittal ankle and hip angles, "
+                    "the target, the head and the net CoP. Nothing is written unless the trial passes every check. "
+                    "A table: dipfit import export.csv --out trial.csv --subject subject.json --columns "
+                    "time=Time,ankle=Ankle (deg),hip=Hip (deg),target=Target (mm) --units "
+                    "ankle=deg,hip=deg,target=mm (docs/data.md, 'Lab tables').")
+    imp.add_argument("file", metavar="FILE", help="a .c3d, .trc, .mot, .sto, .csv, .tsv, .txt or .xlsx file")
     imp.add_argument("--out", required=True, metavar="TRIAL.csv", help="the trial to write (and its .json)")
     imp.add_argument("--subject", metavar="FILE.json", help=SUBJECT_HELP)
     imp.add_argument("--target", metavar="NAME", help="marker, analog channel (C3D) or column (.mot) of the target")
@@ -489,13 +556,35 @@ def build_parser() -> argparse.ArgumentParser:
     imp.add_argument("--forward", metavar="AXIS", help="the subject's forward axis: x, -x, y, -y, z or -z "
                      "(default: from the heel and toe markers)")
     imp.add_argument("--vertical", metavar="AXIS", help="the laboratory's upward axis (default: from the markers)")
-    imp.add_argument("--frames", metavar="FIRST:LAST", help="frames to import, from 0, LAST excluded")
-    imp.add_argument("--units", choices=["mm", "cm", "m"], help="C3D: the length unit, if POINT:UNITS is missing")
+    imp.add_argument("--frames", metavar="FIRST:LAST", help="frames (a table's rows) to import, from 0, LAST excluded")
+    imp.add_argument("--units", metavar="UNITS",
+                     help="C3D: the length unit (mm, cm, m), if POINT:UNITS is missing; a table: each column's "
+                          "unit as ROLE=UNIT pairs, time in s, ms or min, angles in rad or deg, target, head and "
+                          "cop in m, cm or mm, e.g. ankle=deg,hip=deg,target=mm,time=ms (default SI)")
     imp.add_argument("--side", choices=["both", "r", "l"], default="both",
                      help=".mot/.sto: which leg's coordinates (default: the mean of both)")
     imp.add_argument("--knee-flexion-sign", type=int, choices=[1, -1], default=1,
                      help=".mot/.sto: 1 if knee_angle counts flexion positive (Rajagopal 2016), -1 if "
                           "negative (gait2392)")
+    imp.add_argument("--columns", metavar="ROLE=NAME,...",
+                     help="a table: the column of each role, as the header spells it: time, ankle, hip, target, "
+                          "and optionally head, cop, frequency (the step in Hz)")
+    imp.add_argument("--map", metavar="MAP.json",
+                     help="a table: the columns and units a lab reuses, {\"columns\": {ROLE: NAME}, \"units\": "
+                          "{ROLE: UNIT}}, optionally ankle_from, signs, sheet, rate; options given beside it "
+                          "override it")
+    imp.add_argument("--sheet", metavar="NAME", help="an .xlsx table: the sheet, by name or number from 0 "
+                                                     "(default the first)")
+    imp.add_argument("--rate", type=float, metavar="HZ",
+                     help="a table: the sampling rate [Hz] (default: from the time column; needed without one)")
+    imp.add_argument("--ankle-from", choices=["vertical", "shank"],
+                     help="a table: what the ankle column measures: vertical (default), the legs' angle from the "
+                          "vertical, positive leaning forward; shank, the ankle joint angle between shank and "
+                          "foot, 90 deg standing upright (the angle used is 90 deg minus it)")
+    imp.add_argument("--signs", metavar="ROLE=SIGN,...",
+                     help="a table: 1 or -1 for target, ankle, hip, head or cop, for columns that count the other "
+                          "way (backward lean or hip extension positive), e.g. ankle=-1,hip=-1")
+    imp.add_argument("--flip", metavar="ROLE,...", help="a table: the same as --signs ROLE=-1 for each role named")
     imp.set_defaults(run=_import_command)
 
     demo = commands.add_parser(
