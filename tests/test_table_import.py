@@ -241,3 +241,22 @@ def test_a_text_file_named_xlsx_and_a_table_without_columns_are_refused(tmp_path
     assert main(["import", str(source), "--out", str(tmp_path / "t.csv"), "--subject", str(subject)]) == 2
     err = capsys.readouterr().err
     assert "name the table's columns: --columns time=NAME" in err and "--map MAP.json" in err
+
+
+def test_fit_and_analyze_of_a_lab_table_point_at_dipfit_import(tmp_path, subject, capsys):
+    source = write_csv(tmp_path / "export.csv", lab_table(reference(steps=(0.3,))))
+    source.with_suffix(".json").write_text(json.dumps({"subject": SUBJECT, "sampling_rate_hz": 100.0, "source": "x"}))
+    assert main(["analyze", str(source), "--out", str(tmp_path / "analysis")]) == 2
+    err = capsys.readouterr().err
+    assert "missing columns" in err and "convert it with dipfit import FILE --columns" in err
+
+
+def test_a_trial_with_a_trailing_separator_reads_as_without(tmp_path):
+    data = reference(steps=(0.3,))
+    plain, trailing = tmp_path / "plain.csv", tmp_path / "trailing.csv"
+    for path in (plain, trailing):
+        path.with_suffix(".json").write_text(json.dumps({"subject": SUBJECT, "sampling_rate_hz": 100.0,
+                                                         "source": "x"}))
+    write_csv(plain, data)
+    write_csv(trailing, data, trailing=True)
+    pd.testing.assert_frame_equal(read_trial(trailing).data, read_trial(plain).data)

@@ -375,6 +375,8 @@ def read_trial(path: str | Path, *, checks: str = "strict") -> Trial:
     if path.suffix.lower() != ".csv":
         raise DataError(f"{path}: not a .csv file; a trial is a CSV with a JSON sidecar of the same name")
     data = _read_table(path)
+    # A trailing separator on every line (a spreadsheet's export) is an empty column, not a saved index.
+    data = data.drop(columns=[c for c in data.columns if c.startswith("Unnamed: ") and data[c].isna().all()])
     missing = [c for c in REQUIRED_COLUMNS if c not in data.columns]
     unknown = [c for c in data.columns if c not in REQUIRED_COLUMNS + OPTIONAL_COLUMNS]
     if missing:
@@ -382,6 +384,9 @@ def read_trial(path: str | Path, *, checks: str = "strict") -> Trial:
                         if u.lower() == m.replace("_rad", "_deg") else f"; is {u!r} {m}?"
                         for m in missing for u in unknown
                         if u.lower() == m.replace("_rad", "_deg") or did_you_mean(u, [m], cutoff=0.8))
+        if not hints and len(missing) == len(REQUIRED_COLUMNS):  # none of a trial's columns: a lab's own table
+            hints = ("; a lab's own table? convert it with dipfit import FILE --columns time=NAME,ankle=NAME,"
+                     "hip=NAME,target=NAME --units ... (docs/data.md, 'Lab tables')")
         raise DataError(f"{path}: missing columns {missing}; a trial needs {list(REQUIRED_COLUMNS)}{hints}")
     if unknown:
         name = unknown[0]
