@@ -189,6 +189,10 @@ def test_every_subject_form_imports(tmp_path, capsys):
         (lambda t: t.assign(**{"Hip (deg)": t["Hip (deg)"].astype(object).where(t.index != 7, "n/a")}),
          ["--ankle-from", "shank"], ["'Hip (deg)' (for hip) is 'n/a' in row 8 (line 9)", "a number in every row"]),
         (lambda t: t.assign(Time=t.Time[::-1].to_numpy()), ["--ankle-from", "shank"], ["'Time' does not increase"]),
+        (lambda t: t.assign(**{"Ankle (deg)": np.radians(t["Ankle (deg)"])}), ["--ankle-from", "shank"],
+         ["'Ankle (deg)' has a median of 1.5", "look like radians", "--units ankle=rad"]),
+        (lambda t: pd.concat([t, t[["Hip (deg)"]]], axis=1), ["--ankle-from", "shank"],
+         ["'Hip (deg)' (for hip) appears more than once", "rename one"]),
     ],
 )
 def test_a_bad_table_or_option_is_one_line_and_writes_nothing(tmp_path, subject, capsys, change, args, words):
@@ -260,3 +264,21 @@ def test_a_trial_with_a_trailing_separator_reads_as_without(tmp_path):
     write_csv(plain, data)
     write_csv(trailing, data, trailing=True)
     pd.testing.assert_frame_equal(read_trial(trailing).data, read_trial(plain).data)
+
+
+def test_steps_and_a_cop_with_gaps_come_through(tmp_path, subject, capsys):
+    data = reference(steps=(0.3, 0.35))
+    table = lab_table(data).assign(**{"Step (Hz)": data.frequency_hz, "CoP (cm)": data.cop_m * 100})
+    table.loc[:49, "CoP (cm)"] = np.nan  # off the plate for the first half second
+    source = write_csv(tmp_path / "export.csv", table)
+    status, out = imported(tmp_path, source, subject, "--ankle-from", "shank", "--flip", "hip", "--columns",
+                           COLUMNS + ",frequency=Step (Hz),cop=CoP (cm)", "--units", UNITS + ",cop=cm")
+    assert status == 0
+    assert "cop_m left out: no CoP in 50 frames (0-49)" in capsys.readouterr().out
+    assert "--frames 50:" in json.loads(out.with_suffix(".json").read_text())["source"]
+    np.testing.assert_array_equal(read_trial(out).data.frequency_hz, data.frequency_hz)
+    status, out = imported(tmp_path, source, subject, "--ankle-from", "shank", "--flip", "hip", "--columns",
+                           COLUMNS + ",frequency=Step (Hz),cop=CoP (cm)", "--units", UNITS + ",cop=cm",
+                           "--frames", f"50:{len(table)}")
+    assert status == 0
+    np.testing.assert_allclose(read_trial(out).data.cop_m, data.cop_m[50:], atol=1e-8)

@@ -248,7 +248,10 @@ def import_trial(source: str | Path, out: str | Path, *, subject, target: str | 
     notes = list(recording.notes)
     if "cop_m" in data and data.cop_m.isna().any():
         missing = data.cop_m.isna().to_numpy()
-        first = int(round(data.time_s.iloc[0] * recording.rate_hz))
+        if table is not None:  # a table's --frames are its rows, from 0
+            first = frames[0] if frames else 0
+        else:
+            first = int(round(data.time_s.iloc[0] * recording.rate_hz))
         edges = np.diff(np.concatenate([[0], (~missing).astype(int), [0]]))
         runs = list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1), strict=True))
         start, end = max(runs, key=lambda run: run[1] - run[0]) if runs else (0, 0)

@@ -335,6 +335,10 @@ def _check_angles(path: Path, mapping: TableMap, role: str, values: np.ndarray) 
                       if role == "ankle" and not shank and abs(centre - 90.0) < 30 else "")
         raise DataError(f"{path}: {column!r} has values up to {peak:.4g} (median {centre:.4g}) read as rad: these "
                         f"look like degrees; give --units {role}=deg{shank_hint}")
+    # Radians about pi/2 sway by tenths at most; degrees of lean from the vertical near 1.6 sway by degrees.
+    if shank and unit == "deg" and abs(centre - math.pi / 2) < 0.3 and float(np.ptp(values)) < 0.35:
+        raise DataError(f"{path}: {column!r} has a median of {centre:.3g} read as degrees, the shank-foot angle "
+                        f"being about 90 deg standing: these look like radians; give --units {role}=rad")
     if shank and abs(centre) < 0.3 * upright:
         raise DataError(f"{path}: {column!r} has a median of {centre:.3g} {unit} but --ankle-from shank expects the "
                         f"shank-foot angle, about {upright:.3g} {unit} standing: this looks like the angle from the "
@@ -396,6 +400,9 @@ def read_table(path: str | Path, mapping: TableMap, *, frames: tuple[int, int] |
     table = table.drop(columns=empty).dropna(how="all").reset_index(drop=True)
     columns = list(table.columns)
     for role, name in mapping.columns.items():
+        if name.strip() in columns and f"{name.strip()}.1" in columns:
+            raise DataError(f"{path}: the column {name.strip()!r} (for {role}) appears more than once (pandas read "
+                            f"the second as '{name.strip()}.1'); rename one in the file")
         if name.strip() not in columns:
             listed = ", ".join(repr(c) for c in columns[:20]) + (" ..." if len(columns) > 20 else "")
             raise DataError(f"{path}: no column {name.strip()!r} (for {role}){_closest(name.strip(), columns)}; the "
@@ -412,8 +419,10 @@ def read_table(path: str | Path, mapping: TableMap, *, frames: tuple[int, int] |
     for role, name in mapping.columns.items():
         column = table[name.strip()]
         values = pd.to_numeric(column, errors="coerce").to_numpy(dtype=float)
-        bad = np.flatnonzero(~np.isfinite(values))
-        if bad.size and role != "cop":
+        # Empty cells are allowed where a trial allows them (a CoP off the plates, between steps).
+        may_be_empty = role in ("cop", "frequency")
+        bad = np.flatnonzero(~np.isfinite(values) & ~(column.isna().to_numpy() & may_be_empty))
+        if bad.size:
             row = int(bad[0])
             cell = column.iloc[row]
             shown = "empty" if pd.isna(cell) else f"{cell!r}"
