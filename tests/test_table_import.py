@@ -167,7 +167,8 @@ def test_every_subject_form_imports(tmp_path, capsys):
           "fix --columns ankle=NAME"]),
         (None, ["--columns", COLUMNS.replace("hip=", "hips=")], ["unknown role 'hips'", "did you mean 'hip'?"]),
         (None, ["--columns", "time=Time,ankle=Ankle (deg)"], ["no column named for target, hip"]),
-        (None, ["--units", UNITS.replace("ankle=deg", "ankle=degs")], ["unknown unit 'degs' for ankle", "rad, deg"]),
+        (None, ["--units", UNITS.replace("ankle=deg", "ankle=degs")],
+         ["unknown unit 'degs' for ankle", "give --units ankle=UNIT", "rad, deg"]),
         (None, ["--units", UNITS.replace("target=mm", "target=inch")], ["unknown unit 'inch' for target", "mm"]),
         (None, ["--units", "mm"], ["--units 'mm'", "ROLE=UNIT"]),
         (None, ["--signs", "hip=2"], ["sign 2 for hip", "1 or -1"]),
@@ -185,7 +186,7 @@ def test_every_subject_form_imports(tmp_path, capsys):
          ["--ankle-from shank expects the shank-foot angle", "--ankle-from vertical"]),
         # millimetres given as metres: the trial's own check, with the options that mend it
         (None, ["--units", UNITS.replace("target=mm", "target=m"), "--ankle-from", "shank"],
-         ["would not be usable", "target_m", "check --units"]),
+         ["would not be usable", "target_m", "check --units for target"]),
         (lambda t: t.assign(**{"Hip (deg)": t["Hip (deg)"].astype(object).where(t.index != 7, "n/a")}),
          ["--ankle-from", "shank"], ["'Hip (deg)' (for hip) is 'n/a' in row 8 (line 9)", "a number in every row"]),
         (lambda t: t.assign(Time=t.Time[::-1].to_numpy()), ["--ankle-from", "shank"], ["'Time' does not increase"]),

@@ -399,7 +399,7 @@ def _table_map(args: argparse.Namespace):
         raise CommandError(f"{args.file}: name the table's columns: --columns time=NAME,ankle=NAME,hip=NAME,"
                            "target=NAME (with --units, e.g. ankle=deg,hip=deg,target=mm), or --map MAP.json")
     return TableMap(columns=columns, units=units, signs=signs, sheet=args.sheet, rate=args.rate,
-                    ankle_from=args.ankle_from or "vertical")
+                    ankle_from=args.ankle_from or "vertical", source=args.file)
 
 
 def _import_command(args: argparse.Namespace) -> int:

@@ -286,7 +286,10 @@ def import_trial(source: str | Path, out: str | Path, *, subject, target: str | 
             message = str(exc).replace(str(staging.with_suffix(".json")), str(out.with_suffix(".json")))
             message = message.replace(str(staging), str(out))
             if table is not None:  # the options that convert a table are what mends most of these
-                message += "; check --units, --ankle-from and --signs"
+                from dipfit.io.tables import ROLES
+
+                named = [role for role, column in ROLES.items() if column in message and role in table.columns]
+                message += f"; check --units{' for ' + ', '.join(named) if named else ''}, --ankle-from and --signs"
             raise DataError(f"{source}: the imported trial would not be usable: {message}") from None
         commit([(staging.with_suffix(".json"), out.with_suffix(".json")), (staging, out)])
     except OSError as exc:

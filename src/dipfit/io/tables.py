@@ -81,8 +81,8 @@ def _unit(role: str, unit: str, where: str) -> float:
     name = _SPELLINGS.get(name, name)
     known = UNITS[role]
     if name not in known:
-        raise DataError(f"{where}: unknown unit {unit!r} for {role}{did_you_mean(name, known)}; the units for {role} "
-                        f"are {', '.join(known)}")
+        raise DataError(f"{where}: unknown unit {unit!r} for {role}{did_you_mean(name, known)}; give --units "
+                        f"{role}=UNIT, the units for {role} being {', '.join(known)}")
     return known[name]
 
 
@@ -110,7 +110,7 @@ class TableMap:
         The sampling rate [Hz]: for a table without a time column, or to state it (default: from
         the time column).
     source : str
-        Where the map came from, for messages (``"--columns"``, a map file's path).
+        What to name in messages: the table (the command line's options), or the map file.
 
     Raises
     ------
@@ -125,7 +125,7 @@ class TableMap:
     signs: dict = field(default_factory=dict)
     sheet: str | int | None = None
     rate: float | None = None
-    source: str = "--columns"
+    source: str = "table map"
 
     def __post_init__(self) -> None:
         where = self.source
