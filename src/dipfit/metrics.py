@@ -67,6 +67,7 @@ __all__ = [
     "step_columns",
     "step_metrics",
     "step_runs",
+    "step_visits",
     "sway_measures",
     "sway_statistics",
     "sweep_transitions",
@@ -120,8 +121,20 @@ def step_runs(labels) -> list[tuple[int, int, float]]:
             if labels.size and finite[a]]
 
 
-def _visits(frequencies) -> tuple[list[str], list[int]]:
-    """Direction ("up"/"down") and visit number of each step of a sequence of step frequencies."""
+def step_visits(frequencies) -> tuple[list[str], list[int]]:
+    """Direction ("up"/"down") and visit number of each step of a sequence of step frequencies.
+
+    Parameters
+    ----------
+    frequencies : sequence of float
+        The steps' frequencies [Hz], in the order they were played.
+
+    Returns
+    -------
+    (list of str, list of int)
+        Each step's direction (the first takes the second's) and its visit of that frequency
+        (1 for the first time it is played, 2 for the second, ...).
+    """
     f = [float(v) for v in frequencies]
     direction = ["up" if k == 0 or f[k] >= f[k - 1] else "down" for k in range(len(f))]
     if len(f) > 1:
@@ -361,7 +374,7 @@ def _step_rows(time, ankle, hip, labels, phase, *, ankle_torque=None, hip_torque
     phi = np.abs(relative_phase(ankle, hip)) if phi is None else phi
     rows = []
     runs = step_runs(labels)
-    directions, visits = _visits([freq for _, _, freq in runs])
+    directions, visits = step_visits([freq for _, _, freq in runs])
     for (first, end, freq), direction, visit in zip(runs, directions, visits, strict=True):
         cycle, keep = whole_periods(phase[first:end] - phase[first])
         if keep.sum() < 2:
