@@ -354,7 +354,7 @@ def test_a_label_that_contradicts_the_target_is_refused_with_both_numbers(freque
         (lambda d: d.assign(hip_rad=np.where(d.time_s < 7.5, d.hip_rad, 0.01), frequency_hz=np.where(
             d.time_s < 7.5, 0.2, 0.21)), ["hip_rad does not move in the 0.21 Hz step"]),
     ],
-    ids=["negative", "zero", "split", "flat-target", "flat-angles", "flat-step"],
+    ids=["negative", "zero", "flat-target", "flat-angles", "flat-step"],
 )
 def test_labels_and_angles_analyze_would_have_misread_are_refused(tmp_path, change, words):
     # The issue: analyze wrote steps at -0.6 Hz, merged two steps labelled 0 Hz and called
