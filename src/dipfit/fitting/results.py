@@ -22,8 +22,8 @@ from dipfit.fitting.problem import Bounds
 from dipfit.fitting.statistics import MAX_LOWBAND_EXCESS
 from dipfit.records import ShareSchedule
 
-__all__ = ["FIT_FILES", "IPOPT_STATUS", "SUCCESS_STATUSES", "FitOptions", "FitResult", "Flag", "GainTable", "Status",
-           "fit_summary", "write_fit_files"]
+__all__ = ["FIT_FILES", "IPOPT_STATUS", "OUTCOMES", "SUCCESS_STATUSES", "FitOptions", "FitResult", "Flag", "GainTable",
+           "Status", "fit_summary", "outcome", "write_fit_files"]
 
 
 class _Word(str, enum.Enum):
@@ -110,6 +110,43 @@ IPOPT_STATUS = {
 }
 #: The statuses of a converged solve.
 SUCCESS_STATUSES = (Status.SOLVE_SUCCEEDED, Status.SOLVED_TO_ACCEPTABLE_LEVEL)
+#: A step's status in plain words (the ``outcome`` column of gains.csv; the ``status`` column keeps
+#: the code). Both of Ipopt's converged statuses read "converged": Ipopt's "acceptable" level is
+#: dipfit's termination test (FitOptions), not a second-best answer.
+OUTCOMES = {
+    Status.SOLVE_SUCCEEDED: "converged",
+    Status.SOLVED_TO_ACCEPTABLE_LEVEL: "converged",
+    Status.MAXIMUM_ITERATIONS_EXCEEDED: "failed: iteration limit",
+    Status.MAXIMUM_CPUTIME_EXCEEDED: "failed: time limit",
+    Status.MAXIMUM_WALLTIME_EXCEEDED: "failed: time limit",
+    Status.RESTORATION_FAILED: "failed: no feasible point",
+    Status.INFEASIBLE_PROBLEM_DETECTED: "failed: no feasible point",
+    Status.ERROR_IN_STEP_COMPUTATION: "failed: numerical trouble",
+    Status.INVALID_NUMBER_DETECTED: "failed: NaN or Inf in the model",
+    Status.SEARCH_DIRECTION_BECOMES_TOO_SMALL: "failed: no progress",
+    Status.DIVERGING_ITERATES: "failed: diverging",
+    Status.USER_REQUESTED_STOP: "failed: stopped",
+    Status.REJECTED_POOR_FIT: "rejected: poor fit",
+    Status.REJECTED_MODEL_MISMATCH: "rejected: model mismatch",
+    Status.REJECTED_UNSTABLE_STEP: "rejected: unstable step",
+}
+
+
+def outcome(status: Status | str) -> str:
+    """A step's status in plain words ([`OUTCOMES`][dipfit.fitting.results.OUTCOMES]).
+
+    Parameters
+    ----------
+    status : Status or str
+        Ipopt's return status or dipfit's verdict.
+
+    Returns
+    -------
+    str
+        "converged" for both converged statuses, "rejected: ..." for dipfit's verdicts,
+        "failed: ..." otherwise (the code in lower case for a status without words).
+    """
+    return OUTCOMES.get(status, f"failed: {str(status).replace('_', ' ').lower()}")
 
 
 @dataclass(frozen=True)
@@ -284,7 +321,7 @@ class FitResult:
         dict
             Column name to value: the eight parameters [SI] and their standard errors (NaN for a
             failed step), ``rmse_ankle_deg`` and ``rmse_hip_deg`` [deg], ``cost``, ``status``,
-            ``iterations``, ``seconds``, ``success``, ``message``, ``<name>_flag``, ``starts``,
+            ``outcome`` (the status in plain words), ``iterations``, ``seconds``, ``success``, ``message``, ``<name>_flag``, ``starts``,
             ``starts_agreeing``, ``aic``, ``bic``, ``whiteness_p``, ``lowband_excess``,
             ``noise_sd_deg`` [deg] and ``share_mean`` (NaN without the take-over); then, for a
             nonlinear passive model's fitted fields, ``<name>``, ``<name>_se`` and
@@ -299,7 +336,7 @@ class FitResult:
         row.update(dict(zip(GAIN_NAMES, values[:8], strict=True)))
         row.update({f"{n}_se": v for n, v in zip(GAIN_NAMES, se[:8], strict=True)})
         row.update({"rmse_ankle_deg": self.rmse_deg[0], "rmse_hip_deg": self.rmse_deg[1], "cost": self.cost,
-                    "status": self.status, "iterations": self.iterations, "seconds": self.seconds,
+                    "status": self.status, "outcome": outcome(self.status), "iterations": self.iterations, "seconds": self.seconds,
                     "success": self.success, "message": self.message})
         row.update({f"{n}_flag": self.flags.get(n, Flag.FAILED) if ok else Flag.FAILED for n in GAIN_NAMES})
         row.update({"starts": self.starts, "starts_agreeing": self.starts_agreeing, "aic": self.aic,
@@ -432,15 +469,50 @@ class GainTable:
     def __len__(self) -> int:
         return len(self.results)
 
-    def __repr__(self) -> str:
+    def _summary_line(self) -> str:
         ok = sum(r.success for r in self.results)
         joints = "" if self.passive == "linear" else f", {self.passive} passive joints"
         return (f"GainTable({len(self.results)} steps, {ok} fitted, mode {self.mode}{joints}, AIC {self.aic:.1f}, "
                 f"{self.seconds:.1f} s)")
 
+    def _rows(self) -> tuple[list[str], list[list[str]]]:
+        """The compact table of ``__repr__`` and ``_repr_html_``: a row per step with its
+        frequency, its outcome in words (the code in brackets) and each gain with its flag."""
+        header = ["f [Hz]", "outcome", *GAIN_NAMES]
+        rows = []
+        for r in self.results:
+            values = r.vector()
+            cells = [f"{r.frequency:.2f}", f"{outcome(r.status)} ({r.status})"]
+            for k, name in enumerate(GAIN_NAMES):
+                flag = r.flags.get(name, Flag.FAILED) if r.success else Flag.FAILED
+                cells.append("-" if not np.isfinite(values[k]) else f"{values[k]:.4g} {_FLAG_WORDS.get(flag, flag)}")
+            rows.append(cells)
+        return header, rows
+
+    def __repr__(self) -> str:
+        header, rows = self._rows()
+        if not rows:
+            return self._summary_line()
+        widths = [max(len(c) for c in column) for column in zip(header, *rows, strict=True)]
+        lines = [self._summary_line(), "  ".join(h.rjust(w) if k != 1 else h.ljust(w)
+                                                 for k, (h, w) in enumerate(zip(header, widths, strict=True)))]
+        lines += ["  ".join(c.rjust(w) if k != 1 else c.ljust(w) for k, (c, w) in enumerate(zip(row, widths,
+                                                                                                  strict=True)))
+                  for row in rows]
+        return "\n".join(lines) + "\n(ok: determined; n/i: not identifiable; bound: at a bound; SI units)"
+
     def _repr_html_(self) -> str:
-        columns = ["frequency_hz", *GAIN_NAMES, "status"]
-        return self.to_dataframe()[columns].to_html(index=False, float_format=lambda v: f"{v:.4g}")
+        from html import escape
+
+        header, rows = self._rows()
+        head = "".join(f"<th>{escape(h)}</th>" for h in header)
+        body = "".join("<tr>" + "".join(f"<td>{escape(c)}</td>" for c in row) + "</tr>" for row in rows)
+        return (f"<p>{escape(self._summary_line())}</p><table><thead><tr>{head}</tr></thead><tbody>{body}</tbody>"
+                "</table><p>ok: determined; n/i: not identifiable; bound: at a bound; SI units</p>")
+
+
+#: A parameter's flag as the compact table prints it.
+_FLAG_WORDS = {Flag.OK: "ok", Flag.NOT_IDENTIFIABLE: "n/i", Flag.AT_BOUND: "bound", Flag.FAILED: "failed"}
 
 
 #: The files every fit writes (besides one ``fit_<f>hz.png`` per step).
