@@ -142,7 +142,7 @@ def run_demo(out: str | Path, *, progress: Progress | None = None) -> dict[str, 
     summaries["analysis"] = run_analyze(trial, out / "analysis")
     progress(2, 6, "fitting the gains per frequency step (saturation on)")
     (out / "fit").mkdir(parents=True, exist_ok=True)
-    table = run_fit(trial, out / "fit",
+    table = run_fit(trial, out / "fit", truth=datasets.reference_truth(),
                     progress=lambda done, total, message: progress(2, 6, f"fit [{done}/{total}] {message}" if total
                                                                      else f"fit: {message}"))
     fitted = [r.gains.to_vector() for r in table.results if r.success]
@@ -167,8 +167,29 @@ def run_demo(out: str | Path, *, progress: Progress | None = None) -> dict[str, 
     return summaries
 
 
+def subject_id(trial: Trial) -> str:
+    """The subject's id from the trial's sidecar (``subject.id``), or "" where it has none.
+
+    Parameters
+    ----------
+    trial : Trial
+        A trial read from a file.
+
+    Returns
+    -------
+    str
+        The id, e.g. "reference-synthetic".
+    """
+    try:
+        meta = json.loads(Path(trial.path).with_suffix(".json").read_text())
+        return str(meta.get("subject", {}).get("id", "") or "")
+    except (OSError, ValueError, AttributeError, TypeError):
+        return ""
+
+
 def run_fit(trial: Trial, out: str | Path, *, saturation: bool = True, frequencies=None, mode: str = "auto",
-            shared=None, options=None, passive: str = "linear", progress: Progress | None = None) -> GainTable:
+            shared=None, options=None, passive: str = "linear", progress: Progress | None = None,
+            truth: Gains | None = None) -> GainTable:
     """Fit ``trial`` (a [`Trial`][dipfit.io.trial.Trial], [`fit`][dipfit.fitting.api.fit]); write
     ``gains.csv``, ``correlations.csv``, a figure per step and the gains against frequency. Returns
     the GainTable.
@@ -196,6 +217,8 @@ def run_fit(trial: Trial, out: str | Path, *, saturation: bool = True, frequenci
     progress : Progress, optional
         ``progress(done, total, message)`` after each step and during long solves
         ([`dipfit.progress`][dipfit.progress]).
+    truth : Gains, optional
+        The gains that generated a synthetic trial, drawn in ``gains.png``.
 
     Returns
     -------
@@ -217,7 +240,7 @@ def run_fit(trial: Trial, out: str | Path, *, saturation: bool = True, frequenci
     table = fit(trial, steps=frequencies, saturation=saturation, mode=mode,
                 shared=None if shared is None else tuple(shared), options=options, passive=passive,
                 progress=progress)
-    write_fit_files(table, out)  # the writer GainTable.save uses: the same files
+    write_fit_files(table, out, truth=truth, subject=subject_id(trial))  # the writer GainTable.save uses
     return table
 
 

@@ -439,7 +439,8 @@ class _Result(types.SimpleNamespace):
     functions read fields only, and a test draws every figure both ways and compares the files."""
 
 
-_FIT_FIELDS = ("frequency", "success", "status", "message", "rmse_deg", "time", "measured", "fitted", "names")
+_FIT_FIELDS = ("frequency", "success", "status", "message", "rmse_deg", "time", "measured", "fitted", "names",
+               "lowband_excess")
 
 
 class _Gains:

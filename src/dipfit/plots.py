@@ -309,41 +309,67 @@ def hysteresis_figure(up, down, *, transitions: tuple = (None, None)) -> Figure:
     return fig
 
 
-def fit_figure(result) -> Figure:
-    """Figs. 7-9 analogue: measured (black) against fitted (colour) joint angles of one step.
+def fit_figure(result, *, subject: str = "") -> Figure:
+    """Figs. 7-9 analogue: measured against fitted joint angles of one step, and the residual.
 
-    A line under the title says how the fit stands: "FIT FAILED" with the solver's status and
-    message (red), the parameters flagged at a bound or not identifiable with their values
-    (orange), or that every parameter is determined.
+    The fitted trajectory is drawn in colour and the measured one on top of it as a thin black
+    line, so that both show where they agree. A line under the title says how the fit stands:
+    "FIT FAILED" with the solver's status and message (red), the parameters flagged at a bound or
+    not identifiable with their values (orange), or that every parameter is determined. The
+    bottom panel is the residual (fitted minus measured) with the whiteness verdict
+    (``lowband_excess`` against its limit) in its title.
 
     Parameters
     ----------
     result : FitResult
         The fit of one step ([`fit_step`][dipfit.fitting.fit_step]): its ``time`` [s],
         ``measured`` and ``fitted`` angles (N, 2) [rad], ``flags``, ``success``, ``status``,
-        ``message``, ``rmse_deg``.
+        ``message``, ``rmse_deg``, ``lowband_excess``.
+    subject : str, optional
+        The subject's id, named in the title.
 
     Returns
     -------
     matplotlib.figure.Figure
-        Two panels against the time in the step [s]: ankle and hip angle [deg].
+        Three panels against the time in the step [s]: ankle and hip angle [deg], residual [deg].
     """
-    fig, axes = _figure(2, 1, figsize=(8.0, 5.0), sharex=True)
+    fig, axes = _figure(3, 1, figsize=(8.0, 7.0), sharex=True, height_ratios=(1.0, 1.0, 0.8))
     t = result.time - result.time[0]
-    for k, (ax, name, color) in enumerate(zip(axes, ("ankle", "hip"), (ANKLE, HIP), strict=True)):
-        ax.plot(t, np.degrees(result.measured[:, k]), color="k", lw=0.8, label="measured")
-        ax.plot(t, np.degrees(result.fitted[:, k]), color=color, lw=1.2, label="fitted" if result.success
+    for k, (ax, name, color) in enumerate(zip(axes, ("ankle", "hip"), (ANKLE, HIP), strict=False)):
+        ax.plot(t, np.degrees(result.fitted[:, k]), color=color, lw=2.2, alpha=0.8, label="fitted" if result.success
                 else "fitted (rejected)")
+        ax.plot(t, np.degrees(result.measured[:, k]), color="k", lw=0.6, label="measured")
         ax.set_ylabel(f"{name} angle [deg]")
+        ax.legend(loc="upper right")
+    residual = np.degrees(np.asarray(result.fitted) - np.asarray(result.measured))
+    axes[2].plot(t, residual[:, 0], color=ANKLE, lw=0.6, label="ankle")
+    axes[2].plot(t, residual[:, 1], color=HIP, lw=0.6, label="hip")
+    axes[2].axhline(0, color="0.5", lw=0.8)
+    axes[2].set_ylabel("fitted - measured [deg]")
+    axes[2].legend(loc="upper right")
+    axes[2].set_title(_whiteness(result), loc="left", fontsize=9)
+    for ax in axes:
         ax.set_xlabel("time in step [s]")
         ax.tick_params(labelbottom=True)
         ax.grid(alpha=0.3)
-        ax.legend(loc="upper right")
     text, color = _fit_state(result)
     fig.suptitle(text, x=0.01, ha="left", fontsize=9, color=color)
-    axes[0].set_title(f"{result.frequency:.2f} Hz: RMSE ankle {result.rmse_deg[0]:.3f} deg, "
+    who = f"{subject}, " if subject else ""
+    axes[0].set_title(f"{who}{result.frequency:.2f} Hz: RMSE ankle {result.rmse_deg[0]:.3f} deg, "
                       f"hip {result.rmse_deg[1]:.3f} deg", loc="left", fontsize=10)
     return fig
+
+
+def _whiteness(result) -> str:
+    """The residual panel's title: the low-band excess and whether the whiteness test passed."""
+    from dipfit.fitting.statistics import MAX_LOWBAND_EXCESS
+
+    excess = float(getattr(result, "lowband_excess", float("nan")))
+    if not np.isfinite(excess):
+        return "residual (whiteness not tested)"
+    passed = result.status != "Rejected_Model_Mismatch" and excess <= MAX_LOWBAND_EXCESS
+    verdict = "passed: white, as noise" if passed else "failed: the model misses part of the motion"
+    return f"residual; whiteness {verdict} (lowband_excess {excess:.2f}, limit {MAX_LOWBAND_EXCESS:g})"
 
 
 def _fit_state(result) -> tuple[str, str]:
@@ -391,10 +417,13 @@ def _fit_state(result) -> tuple[str, str]:
 GAIN_PANELS = (("kp", "N m/rad"), ("kd", "N m s/rad"), ("stiffness", "N m/rad"), ("damping", "N m s/rad"))
 
 
-def gains_figure(table: pd.DataFrame, *, bounds=None, truth=None, axes=None) -> Figure:
-    """Fitted parameters against frequency, +-1 standard error (clipped at zero), the bounds (grey
-    bands' edges) and the truth (dashed) when given; failed steps leave gaps, and parameters flagged
-    at a bound (triangles) or not identifiable (open circles) are marked.
+def gains_figure(table: pd.DataFrame, *, bounds=None, truth=None, axes=None, subject: str = "") -> Figure:
+    """Fitted parameters against frequency, +-1 standard error (clipped at zero), the bounds and
+    the truth when given.
+
+    Only estimates flagged ``ok`` are joined, and only between consecutive ``ok`` steps: a step
+    whose estimate is not identifiable (open marker) or at a bound (open triangle) is drawn as a
+    mark alone, and a failed step leaves a gap.
 
     Parameters
     ----------
@@ -402,11 +431,15 @@ def gains_figure(table: pd.DataFrame, *, bounds=None, truth=None, axes=None) -> 
         The ``gains.csv`` table (``GainTable.to_dataframe()`` of a [`GainTable`][dipfit.fitting.GainTable]):
         frequency_hz, the eight parameters and their ``_se`` in SI, optionally their ``_flag``.
     bounds : Bounds or None, optional
-        The fit's bounds (``lower``, ``upper`` in ``GAIN_NAMES`` order, SI), drawn as dotted lines.
+        The fit's bounds (``lower``, ``upper`` in ``GAIN_NAMES`` order, SI), drawn as dotted lines
+        in the joint's colour ("ankle bound", "hip bound" in the legend, with their values; a
+        bound far above the estimates is given in the legend only).
     truth : Gains or None, optional
-        The true gains of a twin experiment, drawn dashed.
+        The true gains of a twin experiment or a synthetic subject, drawn dashed.
     axes : array of 2 x 2 matplotlib.axes.Axes or None, optional
         Axes to draw into (kp, kd, stiffness, damping); None (default) makes a figure.
+    subject : str, optional
+        Whose fit it is (the subject's id), named in the title.
 
     Returns
     -------
@@ -417,42 +450,60 @@ def gains_figure(table: pd.DataFrame, *, bounds=None, truth=None, axes=None) -> 
     from dipfit.controller import GAIN_NAMES
 
     if axes is None:
-        fig, axes = _figure(2, 2, figsize=(10.0, 7.0), sharex=True)
+        fig, axes = _figure(2, 2, figsize=(10.0, 7.5), sharex=True)
     else:
         fig = np.ravel(axes)[0].figure
     f = table.frequency_hz.to_numpy()
+    legend: dict = {}  # one legend for the four panels, each label once
     for ax, (name, unit) in zip(np.ravel(axes), GAIN_PANELS, strict=True):
-        for joint, color, marker in (("ankle", ANKLE, "o"), ("hip", HIP, "s")):
-            column = f"{name}_{joint}"
-            value = table[column].to_numpy(dtype=float)  # NaN at failed steps: the line breaks there
-            se = table[f"{column}_se"].to_numpy(dtype=float)
-            flag = table[f"{column}_flag"].to_numpy() if f"{column}_flag" in table else np.full(f.size, "ok")
-            lower = np.clip(value - se, 0, None)
-            ax.plot(f, value, "-", color=color, lw=1.2, label=joint)
-            good = flag == "ok"
-            ax.errorbar(f[good], value[good], yerr=[value[good] - lower[good], se[good]], fmt=marker, color=color,
-                        capsize=3, ms=5)
-            for kind, style in (("at_bound", dict(marker="^", mfc=color)), ("not_identifiable", dict(marker="o",
-                                                                                                       mfc="none"))):
-                sel = flag == kind
-                if sel.any():
-                    ax.plot(f[sel], value[sel], ls="none", color=color, ms=8, **style,
-                            label=f"{joint}: {kind.replace('_', ' ')}")
-            k = GAIN_NAMES.index(column)
-            if bounds is not None:
-                for limit in (bounds.lower[k], bounds.upper[k]):
-                    ax.axhline(limit, color=color, lw=0.6, ls=":", alpha=0.8)
-            if truth is not None:
-                ax.axhline(truth.to_vector()[k], color=color, lw=1.0, ls="--", label=f"{joint}: truth")
         finite = table[[f"{name}_ankle", f"{name}_hip"]].to_numpy(dtype=float)
         finite = finite[np.isfinite(finite)]
-        if finite.size:  # bounds as dotted lines, but the scale follows the estimates
-            ax.set_ylim(0, 1.3 * finite.max())
+        top = 1.3 * finite.max() if finite.size else None
+        off_scale = []
+        for joint, color, marker in (("ankle", ANKLE, "o"), ("hip", HIP, "s")):
+            column = f"{name}_{joint}"
+            value = table[column].to_numpy(dtype=float)  # NaN at failed steps
+            se = table[f"{column}_se"].to_numpy(dtype=float)
+            flag = table[f"{column}_flag"].to_numpy() if f"{column}_flag" in table else np.full(f.size, "ok")
+            good = (flag == "ok") & np.isfinite(value)
+            # joined only from one ok step to the next: a flagged or failed step breaks the line
+            ax.plot(f, np.where(good, value, np.nan), "-", color=color, lw=1.2)
+            lower = np.clip(value - se, 0, None)
+            ax.errorbar(f[good], value[good], yerr=[value[good] - lower[good], se[good]], fmt=marker, color=color,
+                        capsize=3, ms=5, label=f"{joint} (ok)")
+            for kind, style, words in (("not_identifiable", dict(marker=marker), "not identifiable"),
+                                       ("at_bound", dict(marker="^"), "at a bound")):
+                sel = flag == kind
+                if sel.any():
+                    ax.plot(f[sel], value[sel], ls="none", color=color, mfc="none", mew=1.4, ms=8, **style,
+                            label=f"{joint}: {words}")
+            k = GAIN_NAMES.index(column)
+            if bounds is not None:  # the ankle's broad and pale, the hip's dotted on it: both show where equal
+                style = dict(lw=3.0, ls="-", alpha=0.3) if joint == "ankle" else dict(lw=1.2, ls=":")
+                for b in (bounds.lower[k], bounds.upper[k]):
+                    if top is None or b <= top:
+                        ax.axhline(b, color=color, **style)
+                    else:
+                        off_scale.append(f"{joint} {b:.3g}")
+                ax.plot([], [], color=color, **style, label=f"{joint} bound")
+            if truth is not None:
+                ax.axhline(truth.to_vector()[k], color=color, lw=1.0, ls="--", label=f"{joint} truth")
+        if top is not None:  # the scale follows the estimates; a bound at zero stays in sight
+            ax.set_ylim(-0.03 * top, top)
+        if off_scale:
+            ax.text(0.01, 0.98, "upper bound above the scale: " + ", ".join(off_scale), transform=ax.transAxes,
+                    ha="left", va="top", fontsize=7, color="0.35")
         ax.set_ylabel(f"{name} [{unit}]")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
+        for handle, label in zip(*ax.get_legend_handles_labels(), strict=True):
+            legend.setdefault(label, handle)
     for ax in np.ravel(axes):
         ax.set_xlabel("target frequency [Hz]")
         ax.tick_params(labelbottom=True)
-    fig.suptitle("Fitted gains per step (+-1 standard error; dotted: bounds)", fontsize=10)
+    words = "filled: ok, joined between consecutive ok steps (+-1 standard error); open: not identifiable; " \
+            "triangle: at a bound; gap: failed step"
+    fig.suptitle((f"Fitted gains per step, {subject}" if subject else "Fitted gains per step") + f"\n{words}",
+                 fontsize=10)
+    order = sorted(legend, key=lambda label: (label.split(" ", 1)[0] != "ankle", label))
+    fig.legend([legend[label] for label in order], order, loc="outside lower center", ncol=5, fontsize=8)
     return fig

@@ -321,7 +321,8 @@ class FitResult:
         dict
             Column name to value: the eight parameters [SI] and their standard errors (NaN for a
             failed step), ``rmse_ankle_deg`` and ``rmse_hip_deg`` [deg], ``cost``, ``status``,
-            ``outcome`` (the status in plain words), ``iterations``, ``seconds``, ``success``, ``message``, ``<name>_flag``, ``starts``,
+            ``outcome`` (the status in plain words), ``iterations``, ``seconds``, ``success``, ``message``,
+            ``<name>_flag``, ``starts``,
             ``starts_agreeing``, ``aic``, ``bic``, ``whiteness_p``, ``lowband_excess``,
             ``noise_sd_deg`` [deg] and ``share_mean`` (NaN without the take-over); then, for a
             nonlinear passive model's fitted fields, ``<name>``, ``<name>_se`` and
@@ -336,7 +337,8 @@ class FitResult:
         row.update(dict(zip(GAIN_NAMES, values[:8], strict=True)))
         row.update({f"{n}_se": v for n, v in zip(GAIN_NAMES, se[:8], strict=True)})
         row.update({"rmse_ankle_deg": self.rmse_deg[0], "rmse_hip_deg": self.rmse_deg[1], "cost": self.cost,
-                    "status": self.status, "outcome": outcome(self.status), "iterations": self.iterations, "seconds": self.seconds,
+                    "status": self.status, "outcome": outcome(self.status), "iterations": self.iterations,
+                    "seconds": self.seconds,
                     "success": self.success, "message": self.message})
         row.update({f"{n}_flag": self.flags.get(n, Flag.FAILED) if ok else Flag.FAILED for n in GAIN_NAMES})
         row.update({"starts": self.starts, "starts_agreeing": self.starts_agreeing, "aic": self.aic,
@@ -525,7 +527,7 @@ def _visit_suffix(result: FitResult) -> str:
 FIT_FILES = ("gains.csv", "correlations.csv", "gains.png", "summary.json")
 
 
-def write_fit_files(table: GainTable, out: str | Path) -> Path:
+def write_fit_files(table: GainTable, out: str | Path, *, truth: Gains | None = None, subject: str = "") -> Path:
     """Write gains.csv, correlations.csv, the figures and summary.json of a fit into ``out``.
 
     The step figures are drawn by forked processes (``dipfit.parallel``, where it is safe) while
@@ -539,6 +541,10 @@ def write_fit_files(table: GainTable, out: str | Path) -> Path:
         The fit.
     out
         An existing folder.
+    truth : Gains, optional
+        The gains that generated the data (a synthetic subject's), drawn in ``gains.png``.
+    subject : str, optional
+        The subject's id, named in the figures' titles.
 
     Returns
     -------
@@ -552,11 +558,12 @@ def write_fit_files(table: GainTable, out: str | Path) -> Path:
     out = Path(out)
     with Figures(parallel=True) as figures:
         for result in table.results:
-            figures.draw(out / f"fit_{result.frequency:.2f}hz{_visit_suffix(result)}.png", "fit_figure", result)
+            figures.draw(out / f"fit_{result.frequency:.2f}hz{_visit_suffix(result)}.png", "fit_figure", result,
+                          subject=subject)
         frame = table.to_dataframe()
         write_table(frame, out / "gains.csv")
         write_table(table.correlations(), out / "correlations.csv")
-        save(gains_figure(frame, bounds=table.bounds), out / "gains.png")
+        save(gains_figure(frame, bounds=table.bounds, truth=truth, subject=subject), out / "gains.png")
     (out / "summary.json").write_text(json.dumps(fit_summary(table), indent=2, allow_nan=False) + "\n")
     return out
 
