@@ -174,7 +174,7 @@ def steps_figure(steps: pd.DataFrame | dict, *, title: str = "", transition: flo
     return fig
 
 
-def timeseries_figure(result, *, title: str = "", phase=None) -> Figure:
+def timeseries_figure(result, *, title: str = "", phase=None, toe_tip: float | None = None) -> Figure:
     """Fig. 10 / 12 analogue: relative phase, torques and CoP against time, BoS limits drawn.
 
     The top axis gives the target frequency: for a stepped protocol a tick at the middle of each
@@ -191,13 +191,17 @@ def timeseries_figure(result, *, title: str = "", phase=None) -> Figure:
     phase : array (N,), optional
         The run's |relative phase| [deg] ([`relative_phase`][dipfit.metrics.relative_phase] of its
         angles) where the caller has it already; default computed here.
+    toe_tip : float, optional
+        The toe tip [m from the ankle] (the body's foot), drawn beside the functional limit (the
+        metatarsal heads, ``result.toe``) when the run's base of support ends short of it.
 
     Returns
     -------
     matplotlib.figure.Figure
         Three panels against time [s]: |relative phase| [deg] (instantaneous and the 20 s moving
-        mean), joint torques [N m], centre of pressure [m from the ankle] with the heel and toe
-        edges of the base of support.
+        mean), joint torques [N m], centre of pressure [m from the ankle] with the heel and the
+        front edge of the base of support (the metatarsal heads, the functional limit, and the
+        toe tip where given).
     """
     fig, axes = _figure(3, 1, figsize=(8.0, 8.0), sharex=True, layout=None)
     fig.subplots_adjust(left=0.10, right=0.97, bottom=0.06, top=0.87, hspace=0.45)
@@ -219,10 +223,21 @@ def timeseries_figure(result, *, title: str = "", phase=None) -> Figure:
     axes[1].legend(loc="upper left")
     axes[1].set_title("(b) joint torques", loc="left", y=1.0)
     axes[2].plot(*decimate(time, result.cop), color="k", lw=0.7)
-    for limit, name in ((result.heel, "heel"), (result.toe, "toe")):
-        axes[2].axhline(limit, color="tab:red", lw=1, ls="--")
-        axes[2].annotate(name, (time[-1] if time.size else 0.0, limit), ha="right", color="tab:red",
-                         va="top" if name == "toe" else "bottom", backgroundcolor="white")
+    end = time[-1] if time.size else 0.0
+    tip = toe_tip
+    # the loop's limit is the metatarsal heads unless it was run to the toe tip ("foot")
+    functional = tip is None or result.toe < tip - 1e-9
+    limits = [(result.heel, "heel", "bottom", "--")]
+    if functional:
+        limits.append((result.toe, f"metatarsal heads (functional limit) {result.toe:.3f} m", "top", "--"))
+        if tip is not None:
+            limits.append((tip, f"toe tip {tip:.3f} m", "bottom", ":"))
+    else:
+        limits.append((result.toe, f"toe tip {result.toe:.3f} m", "top", "--"))
+    for limit, name, va, ls in limits:
+        axes[2].axhline(limit, color="tab:red", lw=1, ls=ls)
+        axes[2].annotate(name, (end, limit), ha="right", color="tab:red", va=va, backgroundcolor="white",
+                         fontsize=8)
     axes[2].set_ylabel("centre of pressure [m]")
     axes[2].set_title("(c) centre of pressure and base of support", loc="left", y=1.0)
     for ax in axes:
@@ -275,7 +290,7 @@ def _frequency_axis(ax, protocol, end: float) -> None:
     top.set_xlabel("step frequency [Hz]")
 
 
-def hysteresis_figure(up, down, *, transitions: tuple = (None, None)) -> Figure:
+def hysteresis_figure(up, down, *, transitions: tuple = (None, None), subject: str = "") -> Figure:
     """Fig. 13 analogue: moving-window relative phase against frequency, up and down sweeps.
 
     Parameters
@@ -283,7 +298,10 @@ def hysteresis_figure(up, down, *, transitions: tuple = (None, None)) -> Figure:
     up, down : SimulationResult
         Runs of the up- and the down-chirp.
     transitions : (float or None, float or None), optional
-        Their transition frequencies [Hz], drawn as dotted lines where given.
+        Their transition frequencies [Hz], drawn as dotted lines where given and printed in the
+        title ("up 0.363 Hz, down 0.239 Hz"); arrows along each curve show the sweep's direction.
+    subject : str, optional
+        Whose body it is, named in the title.
 
     Returns
     -------
@@ -295,17 +313,27 @@ def hysteresis_figure(up, down, *, transitions: tuple = (None, None)) -> Figure:
                                       (down, "tab:purple", "down-chirp", transitions[1])):
         phi = np.abs(relative_phase(result.q[:, 0], result.q[:, 1]))
         window = moving_phase_columns(result.time, phi, result.frequency)
-        ax.plot(window["frequency_hz"], window["phase_deg"], color=color, label=label)
+        f, phase = np.asarray(window["frequency_hz"], float), np.asarray(window["phase_deg"], float)
+        ax.plot(f, phase, color=color, label=f"{label} ({'->' if label == 'up-chirp' else '<-'})")
+        ok = np.flatnonzero(np.isfinite(f) & np.isfinite(phase))
+        for i in ok[:: max(ok.size // 5, 1)][1:]:  # arrows along the sweep's direction
+            j = min(i + max(ok.size // 50, 1), ok[-1])
+            ax.annotate("", (f[j], phase[j]), (f[i], phase[i]),
+                        arrowprops=dict(arrowstyle="-|>", color=color, lw=1.2, mutation_scale=14))
         if f_t is not None:
             ax.axvline(f_t, color=color, ls=":", lw=1)
+            ax.annotate(f"{'up' if label == 'up-chirp' else 'down'} {f_t:.3f} Hz", (f_t, 175), color=color,
+                        ha="left" if label == "up-chirp" else "right", va="top", fontsize=8, rotation=90)
     ax.axhline(90, color="0.6", lw=0.8, ls="--")
     ax.set_xlabel("target frequency [Hz]")
     ax.set_ylabel("|relative phase| [deg], 20 s moving mean")
     ax.set_ylim(-5, 185)
     ax.set_yticks([0, 45, 90, 135, 180])
     ax.grid(alpha=0.3)
-    ax.legend()
-    ax.set_title("Hysteresis: up against down sweep", loc="left")
+    ax.legend(loc="upper left")
+    words = ", ".join(f"{way} {f:.3f} Hz" if f is not None else f"{way}: none" for way, f in
+                      zip(("up", "down"), transitions, strict=True))
+    ax.set_title(f"Hysteresis{', ' + subject if subject else ''}: transition {words}", loc="left", fontsize=10)
     return fig
 
 

@@ -567,6 +567,27 @@ class _InProcess:
         plots.save(getattr(plots, figure)(*args, **options), path)
 
 
+def _who(body) -> str:
+    """Whose body a simulation is: "paper's subject" for the paper's, else the body in words."""
+    from dipfit.anthropometrics import Body
+
+    if body == Body.paper_subject():
+        return "paper's subject"
+    return f"{body.mass:.1f} kg, {body.height:.2f} m body"
+
+
+def _run_words(saturation: bool, strategy: str, body) -> str:
+    """A run in words for the figures' titles: the saturation and, where it acts, the strategy."""
+    strategies = {"takeover": "the hip takes over", "paper-clamp": "the ankle torque clamped (the paper's)",
+                  "paper-hip": "the hip compensates (the paper's)", "none": ""}
+    if not saturation:
+        words = "without the saturation"  # no saturation: nothing for the hip to take over
+    else:
+        how = strategies.get(strategy, f"{strategy.replace('_', ' ')} strategy")
+        words = "with the ankle saturation" + (f", {how}" if how else "")
+    return f"{_who(body)}, {words}"
+
+
 def write_simulation_files(result: SimulationResult, out: str | Path, *, reverse=None, figures=None) -> dict:
     """Write ``trajectory.csv``, ``steps.csv`` (stepped), ``summary.json`` and the figures of a run
     into ``out``: the one writer of ``dipfit simulate`` and
@@ -619,12 +640,13 @@ def write_simulation_files(result: SimulationResult, out: str | Path, *, reverse
     # The figure workers read a result's fields as data; the loop (CasADi functions) stays here.
     drawn = replace(result, loop=None)
     strategy = loop.to_dict()["strategy"].name  # the one asked for ("none" is the loop's with the saturation off)
-    label = f"saturation {'on' if result.saturation else 'off'}, {strategy}" + (
+    label = _run_words(result.saturation, strategy, body) + (
         "" if loop.passive.linear else f", {loop.passive_name} passive joints")
     phase = abs(relative_phase(result.q[:, 0], result.q[:, 1]))  # |relative phase| [deg], for both figures
     if protocol == "stepped":
         figures.draw(out / "timeseries.png", "timeseries_figure", drawn,
-                     title=f"(a) relative phase over time, stepped protocol, {label}", phase=phase)
+                     title=f"(a) relative phase over time, stepped protocol, {label}", phase=phase,
+                     toe_tip=body.foot.toe)
         steps = simulation_step_columns(result, phi=phase)
         transition = transition_frequency(steps["frequency_hz"], steps["relative_phase_deg"])
         figures.draw(out / "steps.png", "steps_figure", steps, title=f"(a) relative phase, {label}",
@@ -632,7 +654,7 @@ def write_simulation_files(result: SimulationResult, out: str | Path, *, reverse
         write_table(steps, out / "steps.csv")
     else:
         figures.draw(out / "chirp.png", "timeseries_figure", drawn, title=f"(a) relative phase, {protocol}, {label}",
-                     phase=phase)
+                     phase=phase, toe_tip=body.foot.toe)
         transition = chirp_transition(result)
     write_table(result._columns(), out / "trajectory.csv")
     summary = {
@@ -661,7 +683,8 @@ def write_simulation_files(result: SimulationResult, out: str | Path, *, reverse
             other = chirp_transition(reverse)
             up, down = (drawn, replace(reverse, loop=None))[:: 1 if protocol == "chirp-up" else -1]
             f_up, f_down = (transition, other) if protocol == "chirp-up" else (other, transition)
-            figures.draw(out / "hysteresis.png", "hysteresis_figure", up, down, transitions=(f_up, f_down))
+            figures.draw(out / "hysteresis.png", "hysteresis_figure", up, down, transitions=(f_up, f_down),
+                         subject=_who(body))
             summary.update({"transition_up_hz": f_up, "transition_down_hz": f_down,
                             "hysteresis_width_hz": hysteresis_width(f_up, f_down)})
         summary["chirp_duration_s"] = result.protocol.duration
