@@ -133,7 +133,7 @@ OUTCOMES = {
 
 
 def outcome(status: Status | str) -> str:
-    """A step's status in plain words ([`OUTCOMES`][dipfit.fitting.results.OUTCOMES]).
+    """A step's status in plain words (``OUTCOMES``).
 
     Parameters
     ----------
