@@ -332,14 +332,14 @@ class FitResult:
         values = self.vector()
         se = self.se if ok else np.full(len(self.names), np.nan)
         row = {"frequency_hz": self.frequency}
-        if self.direction is not None:  # a trial whose frequencies come back: which visit
-            row.update({"direction": self.direction, "visit": self.visit})
         row.update(dict(zip(GAIN_NAMES, values[:8], strict=True)))
         row.update({f"{n}_se": v for n, v in zip(GAIN_NAMES, se[:8], strict=True)})
+        # The contracted columns end with seconds; dipfit's own come after them.
         row.update({"rmse_ankle_deg": self.rmse_deg[0], "rmse_hip_deg": self.rmse_deg[1], "cost": self.cost,
-                    "status": self.status, "outcome": outcome(self.status), "iterations": self.iterations,
-                    "seconds": self.seconds,
-                    "success": self.success, "message": self.message})
+                    "status": self.status, "iterations": self.iterations, "seconds": self.seconds,
+                    "outcome": outcome(self.status), "success": self.success, "message": self.message})
+        if self.direction is not None:  # a trial whose frequencies come back: which visit
+            row.update({"direction": self.direction, "visit": self.visit})
         row.update({f"{n}_flag": self.flags.get(n, Flag.FAILED) if ok else Flag.FAILED for n in GAIN_NAMES})
         row.update({"starts": self.starts, "starts_agreeing": self.starts_agreeing, "aic": self.aic,
                     "bic": self.bic, "whiteness_p": self.whiteness_p, "lowband_excess": self.lowband_excess,
