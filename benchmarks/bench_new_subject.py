@@ -58,8 +58,10 @@ def timed_fit(trial):
     started = time.perf_counter()
     table = fit(trial, progress=False)
     seconds = time.perf_counter() - started
-    per_step = [r.extra.get("per_step") for r in table.results]
-    own = [p.seconds for p in per_step if p is not None]
+    # A step's own fit: its per-step fit before the whole trial (or, reported per step, the step itself).
+    own = [(r.extra.get("per_step") or r).seconds for r in table.results]
+    if table.mode == "per-step":  # each result carries the seconds of its own fit
+        own = [r.seconds for r in table.results]
     return seconds, table, (max(own) / seconds if own else float("nan"))
 
 
@@ -80,7 +82,7 @@ def main() -> None:
             print(f"new subject {k} ({label}): {len(trial.data)} samples, {seconds:.1f} s ({rate:.2f} s per 1,000 "
                   f"samples, {rate / base:.2f} x the shipped subject's; target at most 2), {table.mode}, "
                   f"{sum(r.success for r in table.results)}/{len(table.results)} steps, largest step share "
-                  f"{100 * share:.0f} % (target at most 25 %)")
+                  f"{100 * share:.0f} % (target at most 25 %)" + "".join(f"; note: {n}" for n in table.notes))
     print(steal)
 
 
