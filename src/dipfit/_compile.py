@@ -48,7 +48,7 @@ import casadi as ca
 import numpy as np
 
 from dipfit.errors import DipfitWarning
-from dipfit.io._atomic import commit, write_atomic
+from dipfit.io._atomic import commit, file_sha256, write_atomic
 
 __all__ = ["cache_dir", "cache_info", "clear_cache", "compiled", "compiled_all", "evaluate", "mapped", "rollout"]
 
@@ -140,14 +140,6 @@ def _build_folder() -> Path:
     return _build_folders[folder]
 
 
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
 def _read_index(folder: Path) -> dict[str, dict]:
     """The index's entries (file name -> size and checksum); empty if there is none or it is unreadable."""
     try:
@@ -181,7 +173,7 @@ def _damage(library: Path, entry) -> str | None:
         size = library.stat().st_size
         if size != entry.get("size"):
             return f"has {size} bytes where the cache's index recorded {entry.get('size')} (cut short?)"
-        if _sha256(library) != entry.get("sha256"):
+        if file_sha256(library) != entry.get("sha256"):
             return "does not match the checksum recorded in the cache's index"
     except OSError as exc:
         return f"cannot be read ({exc.strerror})"
@@ -283,7 +275,7 @@ def _build(funs: list[ca.Function], name: str, extra_source: str, flags: tuple, 
         try:
             subprocess.run([*compiler, *flags, "-shared", "-fPIC", str(source), "-o", str(partial)],
                            check=True, capture_output=True, text=True)
-            entry = {"size": partial.stat().st_size, "sha256": _sha256(partial)}
+            entry = {"size": partial.stat().st_size, "sha256": file_sha256(partial)}
             with _index_locked(library.parent):  # the index and the library change together
                 index = _read_index(library.parent)
                 index[library.name] = entry

@@ -24,14 +24,24 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import hashlib
 import os
 import shutil
 import uuid
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
-__all__ = ["commit", "copy_into_place", "fsync_folder", "staged", "staged_folder", "temporary_beside",
-           "write_atomic"]
+__all__ = ["commit", "copy_into_place", "file_sha256", "fsync_folder", "staged", "staged_folder",
+           "temporary_beside", "write_atomic"]
+
+
+def file_sha256(path: Path) -> str:
+    """The SHA-256 of a file's bytes, read a MiB at a time (a manifest's or a cache index's check)."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def temporary_beside(path: str | Path, *, suffix: str = ".tmp") -> Path:

@@ -35,7 +35,6 @@ from __future__ import annotations
 import contextlib
 import datetime
 import errno
-import hashlib
 import json
 import os
 import shutil
@@ -49,7 +48,7 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path, PurePosixPath
 
 from dipfit.errors import DipfitWarning, OutputError
-from dipfit.io._atomic import copy_into_place, write_atomic
+from dipfit.io._atomic import copy_into_place, file_sha256, write_atomic
 
 __all__ = ["INCOMPLETE_NAME", "LOCK_NAME", "MANIFEST_NAME", "STAGING_PREFIX", "OutputFolder", "output_folder",
            "read_manifest"]
@@ -68,14 +67,6 @@ _RESERVED = (MANIFEST_NAME, LOCK_NAME, INCOMPLETE_NAME)
 #: errno values that mean "this folder cannot take the results" rather than a bug.
 _WRITE_ERRORS = {errno.ENOSPC, errno.EROFS, errno.EACCES, errno.EPERM, errno.EIO, errno.EFBIG,
                  getattr(errno, "EDQUOT", errno.ENOSPC)}
-
-
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def _safe_relative(name) -> str | None:
@@ -414,7 +405,7 @@ class OutputFolder:
             return "is no longer the file dipfit wrote"
         if entry.get("sha256") is not None:
             try:
-                if target.stat().st_size != entry.get("size") or _sha256(target) != entry["sha256"]:
+                if target.stat().st_size != entry.get("size") or file_sha256(target) != entry["sha256"]:
                     return "was changed since dipfit wrote it"
             except OSError as exc:
                 return f"cannot be read ({exc.strerror})"
@@ -518,7 +509,7 @@ class OutputFolder:
         if entry is None or not target.is_file() or target.is_symlink():
             return False
         try:
-            return entry.get("sha256") is None or _sha256(target) == entry["sha256"]
+            return entry.get("sha256") is None or file_sha256(target) == entry["sha256"]
         except OSError:
             return False
 
@@ -568,7 +559,7 @@ class OutputFolder:
             more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
             raise OutputError(f"{problems[0]}{more}: move it away or choose another --out; nothing was written")
 
-        entries = {rel: {"size": (staging / rel).stat().st_size, "sha256": _sha256(staging / rel)} for rel in files}
+        entries = {rel: {"size": (staging / rel).stat().st_size, "sha256": file_sha256(staging / rel)} for rel in files}
         needed = {str(p) for rel in files for p in PurePosixPath(rel).parents if str(p) != "."}
         created = sorted(f for f in needed if not (out / f).is_dir() or f in going)
         folders = sorted((set(old["folders"]) & needed) | set(created))
