@@ -74,3 +74,16 @@ def test_a_fit_shows_a_bar_where_a_person_watches_and_nothing_elsewhere():
         result = subprocess.run([sys.executable, "-c", code, where], capture_output=True, text=True)
         assert result.returncode == 0, result.stderr
         assert result.stdout.split()[-len(expected):] == expected
+
+
+def test_a_solves_iterations_are_counted_from_its_own_start():
+    """Ipopt's callback counts the iterations of every solve of a cached solver (further starts
+    reuse it): a report gives this solve's count, which stays within its limit."""
+    from dipfit.fitting.solve import _reporting
+
+    said = []
+    with _reporting(lambda k, n, message: said.append(message), "0.45 Hz", 0, 180) as reporting:
+        for count in (151, 160):  # the callback's count after an earlier solve of 150 iterations
+            reporting.last = float("-inf")
+            reporting._report(count)
+    assert "Ipopt iteration 1," in said[0] and "Ipopt iteration 10," in said[1]

@@ -68,7 +68,7 @@ from dipfit.fitting.solve import (  # noqa: F401  (ATTEMPT_ITERATIONS, EVENT_TAI
     shared_index,
     solve_from,
 )
-from dipfit.fitting.starts import needing_starts, with_more_starts
+from dipfit.fitting.starts import needing_starts, scanned_schedule, with_more_starts
 from dipfit.fitting.statistics import information_criteria
 from dipfit.limits import require_fit_memory
 from dipfit.model import DIP
@@ -510,7 +510,9 @@ def _step_chain(loop: ClosedLoop, steps: list[Step], schedule: ShareSchedule | N
     ``progress`` hears of step ``offset + k`` of ``total``."""
     results: list[FitResult] = []
     guess = loop.parameter_vector()  # the body's default gains and the passive model's own fields
+    p_ref = parameter_reference(loop)
     for k, step in enumerate(steps):
+        schedule = scanned_schedule(loop, step, schedule, guess, p_ref)  # a mode change here: its basin
         record = Record.of_step(step, schedule)
         step_results, _, _ = fit_records(loop, [record], schedule=schedule, bounds=bounds, options=options,
                                          starts=[guess[None, :]], timed_events=options.profile_events,
@@ -564,7 +566,8 @@ def fit_step(step: Step, body=None, *, gains0: Gains | None = None, bounds: Boun
 
     ``loop`` (a ``memory="input"`` loop, or any loop: one is derived) wins over ``body`` and
     ``saturation``. Without a ``schedule`` the take-over share of a step is estimated from its
-    own angles.
+    own angles; a mode change inside the step starts where runs of the step's model from the
+    starting gains fit its angles best, on a grid over its window.
 
     Parameters
     ----------
@@ -611,6 +614,8 @@ def fit_step(step: Step, body=None, *, gains0: Gains | None = None, bounds: Boun
         schedule = estimate_schedule(step.time, step.q, np.full(step.n, step.frequency),
                                      rise_time=takeover.rise_time, decay_time=takeover.decay_time)
     starts = None if gains0 is None else [gains0.to_vector()[None, :]]
+    start = loop.parameter_vector() if starts is None else full_start(loop, starts[0], 1)[0]
+    schedule = scanned_schedule(loop, step, schedule, start, parameter_reference(loop))
     results, _, _ = fit_records(loop, [Record.of_step(step, schedule)], schedule=schedule, bounds=bounds,
                                 options=options, starts=starts, timed_events=options.profile_events)
     return profile_checked(loop, step, results[0], x0_free=True)

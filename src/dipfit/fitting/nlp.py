@@ -577,13 +577,16 @@ def chain(jac_blocks: np.ndarray, interval_step: np.ndarray, n_steps: int, rows=
         sens[:, :nx] = np.eye(nx)
     out = np.empty((m + 1, len(range(nx)[rows]), width))
     out[0] = sens[rows]
-    for i in range(m):  # small NumPy products: about 20 ms per 1,000 samples and step
-        k = interval_step[i]
-        sens = jac_blocks[i, :, :nx] @ sens
-        sens[:, off + n_params * k : off + n_params * (k + 1)] += jac_blocks[i, :, nx : nx + n_params]
-        if n_e:
-            sens[:, width - n_e :] += extra[i]
-        out[i + 1] = sens[rows]
+    # Along a diverging solution (a start far from the data) the products overflow: the
+    # sensitivities are then not finite, which the covariance reports, not a warning.
+    with np.errstate(over="ignore", invalid="ignore"):
+        for i in range(m):  # small NumPy products: about 20 ms per 1,000 samples and step
+            k = interval_step[i]
+            sens = jac_blocks[i, :, :nx] @ sens
+            sens[:, off + n_params * k : off + n_params * (k + 1)] += jac_blocks[i, :, nx : nx + n_params]
+            if n_e:
+                sens[:, width - n_e :] += extra[i]
+            out[i + 1] = sens[rows]
     return out
 
 

@@ -111,6 +111,13 @@ class Bounds:
         return Bounds(tuple(lower), tuple(upper), source=self.source + " (overridden: " + ", ".join(limits) + ")")
 
 
+#: A moving mean of |relative phase| above this [deg] is clearly anti-phase: a take-over lies
+#: before it (the rise's window ends half a period after it).
+ANTI_PHASE_CLEAR_DEG = 150.0
+#: ... and at most this many target periods after the 90 deg crossing.
+RISE_WINDOW_PERIODS = 3.0
+
+
 def estimate_schedule(time, q, frequency, *, rise_time: float = 0.2, decay_time: float = 20.0,
                       min_periods: float = 2.0) -> ShareSchedule:
     """The take-over schedule seen in the measured angles.
@@ -135,7 +142,9 @@ def estimate_schedule(time, q, frequency, *, rise_time: float = 0.2, decay_time:
     -------
     ShareSchedule
         The share at the start (1 if the record starts anti-phase) and one event per mode change:
-        a rise about one second before the moving mean of |relative phase| crosses 90 deg upward,
+        a rise about one second before the moving mean of |relative phase| crosses 90 deg upward
+        (its window from two periods before that crossing to half a period after the mean
+        exceeds ANTI_PHASE_CLEAR_DEG, at most RISE_WINDOW_PERIODS after the crossing),
         a decay ``decay_time`` ln 2 before a downward crossing (z must fall below about one half
         before the ankle takes the task back), each with the window its profile searches.
     """
@@ -164,7 +173,13 @@ def estimate_schedule(time, q, frequency, *, rise_time: float = 0.2, decay_time:
     for k in np.flatnonzero(np.diff(mode.astype(int))) + 1:
         crossing, period = float(time[k]), 1.0 / float(frequency[k])
         if mode[k]:
-            guess, window_ = crossing - 1.0, (crossing - 2.0 * period, crossing + 0.5 * period)
+            # The mean phase can cross 90 deg before the take-over (a lag that grows with the
+            # frequency in the ankle strategy): the window reaches past the crossing to where
+            # the coordination is clearly anti-phase (ANTI_PHASE_CLEAR_DEG), half a period on.
+            clear = np.flatnonzero(smooth[k:] >= ANTI_PHASE_CLEAR_DEG)
+            after = float(time[k + clear[0]]) - crossing if clear.size else 0.0
+            late = crossing + float(np.clip(after, 0.0, RISE_WINDOW_PERIODS * period)) + 0.5 * period
+            guess, window_ = crossing - 1.0, (crossing - 2.0 * period, late)
         else:
             guess = crossing - decay_time * math.log(2)
             window_ = (crossing - 3.0 * decay_time, crossing + period)

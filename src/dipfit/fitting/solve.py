@@ -46,11 +46,17 @@ class _reporting:
 
     def __enter__(self):
         self.start = self.last = time.perf_counter()
+        self.first = None
         if self.progress is not None:
             nlp.iteration_report[0] = self._report
         return self
 
     def _report(self, count: int) -> None:
+        # The callback counts the iterations of every solve of its (cached) solver: this solve's
+        # count starts at its first report.
+        if self.first is None:
+            self.first = count - 1
+        count -= self.first
         now = time.perf_counter()
         if now - self.last < REPORT_EVERY_S:
             return

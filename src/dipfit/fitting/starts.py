@@ -11,13 +11,14 @@ import time
 import numpy as np
 
 from dipfit.controller import GAIN_NAMES, ClosedLoop
-from dipfit.fitting.assess import assess_solution, count_agreeing
+from dipfit.fitting import nlp
+from dipfit.fitting.assess import assess_solution, count_agreeing, probe_angles
 from dipfit.fitting.problem import Bounds
 from dipfit.fitting.results import SUCCESS_STATUSES, FitOptions, FitResult, Flag, Status
 from dipfit.fitting.solve import Problem, parameter_bounds
 from dipfit.parallel import run_tasks
 from dipfit.progress import Progress
-from dipfit.records import Record, Step
+from dipfit.records import Record, ShareSchedule, Step
 
 __all__: list[str] = []
 
@@ -35,6 +36,50 @@ def _space_filling(n: int, lower: np.ndarray, upper: np.ndarray, seed: int) -> n
     strata = np.column_stack([rng.permutation(n) for _ in range(lower.size)])
     points = (strata + rng.uniform(size=(n, lower.size))) / n
     return np.exp(low + points * (high - low))
+
+
+#: Spacing of the mode-change scan's grid [target periods of the step] (and at most
+#: EVENT_SCAN_MAX_S): a take-over placed one period off fits the step's angles far worse than
+#: one placed right, so a grid finer than a period finds the basin the NLP's local search
+#: then refines.
+EVENT_SCAN_PERIODS = 0.1
+EVENT_SCAN_MAX_S = 0.25
+#: At most this many grid points per event (a long decay window is scanned more coarsely).
+EVENT_SCAN_POINTS = 80
+
+
+def scanned_schedule(loop: ClosedLoop, step: Step, schedule: ShareSchedule | None, params: np.ndarray,
+                     p_ref: np.ndarray) -> ShareSchedule | None:
+    """The schedule with each mode change whose window lies in ``step`` moved to the grid time,
+    within its window, at which a run of the step's model (single shooting from the data's first
+    node, with ``params`` [SI], the fit's discretisation) fits the measured angles best.
+
+    The NLP's event time is a local search: started on the wrong side of a period it settles in
+    a local minimum (measured on a 120 Hz twin whose angles cross 90 deg of relative phase two
+    seconds before its take-over: cost 8e5 there against 1e3 at the take-over), while the scan's
+    runs cost a few milliseconds each. A record without such an event is returned unchanged."""
+    if schedule is None or not schedule.events:
+        return schedule
+    t0, t1 = float(step.time[0]), float(step.time[-1])
+    x0 = nlp.seed_nodes(Record.of_step(step))[:, :1]
+    s = (np.asarray(params, float) / p_ref)[:, None]
+    for e, event in enumerate(schedule.events):
+        low, high = max(event.window[0], t0), min(event.window[1], t1)
+        if high <= low:
+            continue
+        spacing = min(EVENT_SCAN_PERIODS / step.frequency, EVENT_SCAN_MAX_S)
+        grid = np.linspace(low, high, int(np.clip(np.ceil((high - low) / spacing), 2, EVENT_SCAN_POINTS)) + 1)
+        costs = []
+        for t_e in grid:
+            candidate = schedule.with_time(e, t_e)
+            record = Record.of_step(step, candidate)
+            with np.errstate(all="ignore"):
+                angles = probe_angles(loop, record, record.stage_inputs(candidate), x0, s, tuple(p_ref))[:, :, 0]
+                cost = float(np.sum((angles - record.q) ** 2))
+            costs.append(cost if np.isfinite(cost) else np.inf)
+        if np.isfinite(min(costs)):
+            schedule = schedule.with_time(e, float(grid[int(np.argmin(costs))]))
+    return schedule
 
 
 def _needs_starts(result: FitResult, neighbours: list[FitResult]) -> bool:

@@ -1,0 +1,91 @@
+"""Timing the take-over: the schedule's window holds a twin's real take-over, and the scan of the
+step's model finds it from a start on the wrong side of a period.
+
+Twins of random bodies (both tables, 48-110 kg, feet 0.20-0.30 m, gains within 25 % of each
+body's defaults, the paper's stepped protocol): the simulation's own take-over drive says when
+the hip took the task over. Some of them cross 90 deg of mean relative phase before their
+take-over (the ankle strategy's phase lag grows with the frequency), which put the take-over
+outside the window the fit searched and left the NLP in a local minimum a period away.
+"""
+
+import numpy as np
+import pytest
+
+from dipfit import DIP, Body, ClosedLoop, Gains, stepped
+from dipfit.fitting import FitOptions, estimate_schedule, fit_step
+from dipfit.fitting.solve import parameter_reference
+from dipfit.fitting.starts import EVENT_SCAN_MAX_S, EVENT_SCAN_PERIODS, scanned_schedule
+from dipfit.records import Step
+from dipfit.simulation import simulate
+
+TABLES = ("winter", "deleva", "deleva-female")
+
+
+def fitting_loop(body):
+    """The loop the fit fits (the share read from the schedule), with its default sharpness."""
+    return ClosedLoop(DIP(body), sharpness=FitOptions().sharpness, memory="input")
+
+
+def random_twin(seed, k: int, rate: float):
+    """(simulation, body) of a random body's twin at ``rate`` [Hz] (the calibration's draw)."""
+    rng = np.random.default_rng([seed, k])
+    mass, foot = rng.uniform(48, 110), rng.uniform(0.20, 0.30)
+    height = float(np.clip(np.sqrt(mass / rng.uniform(19, 28)), 1.50, 1.95))
+    body = Body.from_anthropometrics(mass, height, foot_length=foot, table=TABLES[k % 3])
+    truth = Gains.from_vector(Gains.default_for(body).to_vector() * rng.uniform(0.75, 1.25, 8))
+    result = simulate(ClosedLoop(DIP(body), truth), stepped(), sample_rate=rate, substeps=max(1, round(300 / rate)))
+    assert not result.fell
+    return result, body
+
+
+#: (seed, k, rate): two twins whose phase crosses 90 deg before the take-over (0.3 s and, at
+#: 120 Hz, 1.9 s before it), one whose take-over comes first.
+TWINS = [(7, 2, 100.0), (2026, 0, 120.0), (7, 5, 100.0)]
+
+
+@pytest.fixture(scope="module", params=TWINS, ids=[f"{s}-{k}-{r:g}Hz" for s, k, r in TWINS])
+def twin(request):
+    result, body = random_twin(*request.param)
+    drive = np.asarray(result.extra["drive"])
+    assert drive.any() and drive[0] == 0
+    switch = float(result.time[np.argmax(drive > 0.5)])
+    schedule = estimate_schedule(result.time, result.q, result.frequency)
+    return result, body, switch, schedule
+
+
+def test_the_rise_window_holds_the_take_over(twin):
+    result, _, switch, schedule = twin
+    assert [e.kind for e in schedule.events] == ["rise"]
+    low, high = schedule.events[0].window
+    assert low < switch < high
+    # ... and ends within a few periods of it: a window is not the whole record.
+    period = 1 / result.frequency[np.searchsorted(result.time, switch)]
+    assert high - switch < 4 * period
+
+
+def test_the_scan_finds_the_take_over_from_the_wrong_side(twin):
+    """Started at the window's first second (the wrong side of the take-over by one or more
+    periods), with the estimate the fit's chain hands on (the preceding step's per-step fit,
+    itself started from the body's defaults), the scan lands within two grid spacings of the
+    take-over."""
+    result, body, switch, schedule = twin
+    at = np.isclose(result.step, result.step[np.searchsorted(result.time, switch)])
+    before = np.isclose(result.step, result.step[np.flatnonzero(at)[0] - 1])
+    steps = [Step(result.time[m], result.target[m], result.q[m], float(result.step[m][0])) for m in (before, at)]
+    loop = fitting_loop(body)
+    neighbour = fit_step(steps[0], loop=loop)
+    assert neighbour.success
+    event = schedule.events[0]
+    wrong = schedule.with_time(0, event.window[0])
+    found = scanned_schedule(loop, steps[1], wrong, neighbour.vector(), parameter_reference(loop))
+    spacing = min(EVENT_SCAN_PERIODS / steps[1].frequency, EVENT_SCAN_MAX_S)
+    assert abs(found.events[0].time - switch) <= 2 * spacing
+
+
+def test_a_step_without_a_mode_change_is_left_alone(twin):
+    result, body, _, schedule = twin
+    at = np.isclose(result.step, result.step[0])
+    step = Step(result.time[at], result.target[at], result.q[at], float(result.step[0]))
+    loop = fitting_loop(body)
+    assert scanned_schedule(loop, step, schedule, loop.parameter_vector(), parameter_reference(loop)) == schedule
+    assert scanned_schedule(loop, step, None, loop.parameter_vector(), parameter_reference(loop)) is None
