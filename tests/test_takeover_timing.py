@@ -6,6 +6,8 @@ body's defaults, the paper's stepped protocol): the simulation's own take-over d
 the hip took the task over. Some of them cross 90 deg of mean relative phase before their
 take-over (the ankle strategy's phase lag grows with the frequency), which put the take-over
 outside the window the fit searched and left the NLP in a local minimum a period away.
+
+And the time a step that no start fits may take: its further starts stop at their budget.
 """
 
 import numpy as np
@@ -89,3 +91,28 @@ def test_a_step_without_a_mode_change_is_left_alone(twin):
     loop = fitting_loop(body)
     assert scanned_schedule(loop, step, schedule, loop.parameter_vector(), parameter_reference(loop)) == schedule
     assert scanned_schedule(loop, step, None, loop.parameter_vector(), parameter_reference(loop)) is None
+
+
+def test_further_starts_stop_at_their_time_budget(dip):
+    """A step that no start can fit (two Ipopt iterations each) takes both neighbours' starts and
+    then stops at the budget, and the trial's notes name it; without a budget every start runs."""
+    from dipfit.fitting import Bounds
+    from dipfit.fitting.starts import MIN_FURTHER_STARTS, with_more_starts
+
+    run = simulate(ClosedLoop(dip, saturation=False), stepped([0.30, 0.35, 0.40], periods=3))
+    steps = [Step(run.time[m], run.target[m], run.q[m], f)
+             for f in (0.30, 0.35, 0.40) for m in [np.isclose(run.step, f)]]
+    loop = ClosedLoop(dip, saturation=False, memory="input")
+    for budget, expected in ((1e-9, MIN_FURTHER_STARTS), (None, None)):
+        options = FitOptions(max_iter=2, damping=(1.0,), starts=3, starts_budget=budget)
+        first = [fit_step(step, loop=loop, options=options) for step in steps]
+        assert not any(r.success for r in first)
+        notes = []
+        redone = with_more_starts(loop, steps, first, None, Bounds.physiological(dip.body), options,
+                                  parameter_reference(loop), None, notes)
+        for r in redone:
+            offered = r.extra["further_starts_offered"]
+            assert r.extra["further_starts_tried"] == (offered if expected is None else expected)
+            assert r.extra["starts_budget_hit"] == (expected is not None)
+        assert len(notes) == (3 if expected is not None else 0)
+        assert all(f"further starts stopped after {MIN_FURTHER_STARTS} of" in note for note in notes)

@@ -259,7 +259,7 @@ def _fit_trial(trial, *, steps, saturation: bool, strategy, mode: str, shared, b
     results, schedule = _per_step_chain(run, schedule, whole=whole, shared=shared)
     if run.options.further_starts:
         results = with_more_starts(run.loop, run.steps, results, schedule, run.bounds, run.options, run.p_ref,
-                                   run.progress)
+                                   run.progress, run.notes)
     schedule = _timed_schedule(schedule, run.steps, results)
     if not whole:
         return _per_step_table(run, results, schedule)

@@ -173,6 +173,12 @@ class FitOptions:
     """Space-filling starts within the bounds, tried (with both neighbours' estimates and the
     body's defaults) where a step fails, ends on a bound or disagrees with its neighbours; 0 to
     64."""
+    starts_budget: float | None = 0.25
+    """Seconds one step's further starts may take, as a share of the per-step fits' own time
+    (all steps' first fits); past it no new start is begun (the neighbours' two are always
+    tried) and the trial's notes say how many were. None: no limit. Without it one step whose
+    model does not fit can take most of a fit's time (measured: 8 starts, 141 s of a 193 s
+    fit)."""
     further_starts: bool = True
     """Retry the steps that need it (above); False keeps each step's one start (a comparison of
     candidate models, where a wrong model's local minima do not change the choice)."""
@@ -206,6 +212,9 @@ class FitOptions:
         for name in ("max_iter", "jobs", "acceptable_iter"):
             if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < (1 if name == "jobs" else 0):
                 raise FitError(f"FitOptions.{name} = {getattr(self, name)}: must be a whole number")
+        if self.starts_budget is not None and not (np.isfinite(self.starts_budget) and self.starts_budget > 0):
+            raise FitError(f"FitOptions.starts_budget = {self.starts_budget}: give a positive share of the "
+                           "per-step fits' time, or None for no limit")
         if int(self.starts) != self.starts or not 0 <= self.starts <= MAX_STARTS:
             raise FitError(f"FitOptions.starts = {self.starts}: give a whole number of starts from 0 to {MAX_STARTS}")
 

@@ -7,6 +7,7 @@ points within the bounds), and the refits from them, in turn or on joblib worker
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -111,15 +112,25 @@ def _further_starts(problem_starts: list[np.ndarray], result: FitResult, neighbo
     return starts
 
 
+#: Further starts always tried, whatever the time budget: both neighbours' estimates.
+MIN_FURTHER_STARTS = 2
+
+
 def _refit_step(loop: ClosedLoop, step: Step, schedule, bounds: Bounds, options: FitOptions, p_ref: np.ndarray,
-                current: FitResult, candidates: list[np.ndarray], progress: Progress | None = None) -> FitResult:
+                current: FitResult, candidates: list[np.ndarray], progress: Progress | None = None,
+                budget: float = np.inf) -> FitResult:
     """A step refitted from further starts (SI), in turn, keeping the lowest converged cost; it
-    stops as soon as another start reaches the best solution again (within one standard error).
+    stops as soon as another start reaches the best solution again (within one standard error),
+    or, past MIN_FURTHER_STARTS, once ``budget`` seconds are spent (``extra["starts_budget_hit"]``).
     ``progress`` hears of each start (as a note) and of each solve's iterations."""
     started = time.perf_counter()
     problem = Problem(loop, [Record.of_step(step, schedule)], schedule, (), bounds, options, p_ref)
     best, agreeing, tried, iterations = current, 1 if current.success else 0, 0, current.iterations
+    stopped = False
     for number, start in enumerate(candidates, start=1):
+        if number > MIN_FURTHER_STARTS and time.perf_counter() - started > budget:
+            stopped = True
+            break
         if progress is not None:
             progress(0, 0, f"{step.frequency:.2f} Hz: further start {number} of at most {len(candidates)}, "
                            f"{time.perf_counter() - started:.0f} s")
@@ -137,6 +148,10 @@ def _refit_step(loop: ClosedLoop, step: Step, schedule, bounds: Bounds, options:
             break  # found again from elsewhere: the best solution stands
         if not best.success or candidate.cost < best.cost:
             best, agreeing = candidate, 1
+    if best is current:
+        best = replace(current, extra=dict(current.extra))
+    best.extra["starts_budget_hit"] = stopped
+    best.extra["further_starts_offered"], best.extra["further_starts_tried"] = len(candidates), tried
     best.starts = current.starts + tried
     best.starts_agreeing = agreeing
     best.iterations = iterations
@@ -146,8 +161,9 @@ def _refit_step(loop: ClosedLoop, step: Step, schedule, bounds: Bounds, options:
 
 def _refit_job(args):
     """_refit_step in a joblib worker (the loop rebuilt from its description)."""
-    described, step, schedule, bounds, options, p_ref, current, candidates = args
-    return _refit_step(ClosedLoop.from_dict(described), step, schedule, bounds, options, p_ref, current, candidates)
+    described, step, schedule, bounds, options, p_ref, current, candidates, budget = args
+    return _refit_step(ClosedLoop.from_dict(described), step, schedule, bounds, options, p_ref, current, candidates,
+                       budget=budget)
 
 
 def _neighbours(results: list[FitResult], k: int) -> list[FitResult | None]:
@@ -160,11 +176,15 @@ def needing_starts(results: list[FitResult]) -> list[int]:
     return [k for k in range(len(results)) if _needs_starts(results[k], _neighbours(results, k))]
 
 
-def with_more_starts(loop, steps, results, schedule, bounds, options, p_ref, progress) -> list[FitResult]:
-    """Re-fit the steps that need it from further starts (_refit_step); keep each step's best."""
+def with_more_starts(loop, steps, results, schedule, bounds, options, p_ref, progress,
+                     notes: list | None = None) -> list[FitResult]:
+    """Re-fit the steps that need it from further starts (_refit_step); keep each step's best.
+    Each step's starts stop at FitOptions.starts_budget of the per-step fits' seconds; a step
+    stopped there is named in ``notes``."""
     todo = needing_starts(results)
     if not todo:
         return results
+    budget = np.inf if options.starts_budget is None else options.starts_budget * sum(r.seconds for r in results)
     if progress is not None:
         progress(0, len(todo), f"further starts for {len(todo)} step(s): "
                                + ", ".join(f"{steps[k].frequency:.2f} Hz" for k in todo))
@@ -175,16 +195,22 @@ def with_more_starts(loop, steps, results, schedule, bounds, options, p_ref, pro
         jobs.append((steps[k], results[k], candidates))
     if options.jobs > 1:
         described = loop.to_dict()
-        redone = run_tasks(_refit_job, [((described, step, schedule, bounds, options, p_ref, current, candidates),)
+        redone = run_tasks(_refit_job, [((described, step, schedule, bounds, options, p_ref, current, candidates,
+                                          budget),)
                                         for step, current, candidates in jobs], jobs=options.jobs)
     else:
         redone = []
         for number, (step, current, candidates) in enumerate(jobs, start=1):
-            redone.append(_refit_step(loop, step, schedule, bounds, options, p_ref, current, candidates, progress))
+            redone.append(_refit_step(loop, step, schedule, bounds, options, p_ref, current, candidates, progress,
+                                      budget=budget))
             if progress is not None:
                 r = redone[-1]
                 progress(number, len(jobs), f"further starts, {r.frequency:.2f} Hz: {r.starts} starts, "
                                             f"{r.starts_agreeing} agreeing, {'ok' if r.success else r.status}")
     for k, new in zip(todo, redone, strict=True):
         results[k] = new
+        if new.extra.get("starts_budget_hit") and notes is not None:
+            notes.append(f"{new.frequency:.2f} Hz: further starts stopped after {new.extra['further_starts_tried']} of "
+                         f"{new.extra['further_starts_offered']} at the time budget ({options.starts_budget:g} of the "
+                         f"per-step fits' {budget / options.starts_budget:.0f} s; FitOptions.starts_budget)")
     return results
