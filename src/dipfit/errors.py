@@ -19,6 +19,7 @@ __all__ = [
     "DipfitError",
     "DipfitWarning",
     "FitError",
+    "NoiseError",
     "OutputError",
     "ProtocolError",
     "SchedulerError",
@@ -45,6 +46,11 @@ class ControllerError(DipfitError, ValueError):
 
 class ProtocolError(DipfitError, ValueError):
     """A protocol that cannot be built (non-positive frequency, empty list, absurd length, ...)."""
+
+
+class NoiseError(DipfitError, ValueError):
+    """Noise that cannot be simulated as asked (a negative intensity, sensor noise without a
+    correlation time, a seed that is not a whole number, ...)."""
 
 
 class FitError(DipfitError, ValueError):
