@@ -345,15 +345,23 @@ def noisy_loop(loop: ClosedLoop, *, sensor: bool = False) -> tuple[ca.Function, 
     p = ca.SX.sym("p", loop.n_params)
     w = ca.SX.sym("w", 6 if sensor else 2)
     q, dq = x[0:2], x[2:4]
-    q_seen, dq_seen = (q + w[2:4], dq + w[4:6]) if sensor else (q, dq)
-    terms = LoopTerms(loop, q_seen, dq_seen, r, p)
-    output = loop.strategy.build(terms, x[4:])
-    tau = output.tau + w[0:2]
+    # The controller as a function of the state it is fed (its derivatives, such as the head
+    # Jacobian, need a symbolic state), then called on the sensed one.
+    seen = ca.SX.sym("x_seen", loop.n_states)
+    terms = LoopTerms(loop, seen[0:2], seen[2:4], r, p)
+    output = loop.strategy.build(terms, seen[4:])
+    signals = output.signals or {}
+    parts = [output.tau, terms.tau0, *output.rates, *signals.values()]
+    controller = ca.Function("controller", [seen, r, p], parts)
+    fed = ca.vertcat(q + w[2:4], dq + w[4:6], x[4:]) if sensor else x
+    tau_c, tau0, *rest = controller(fed, r, p)
+    rates, values = rest[: len(output.rates)], rest[len(output.rates):]
+    tau = tau_c + w[0:2]
     ddq = dip.forward_dynamics_fn(q, dq, tau)
-    dx = ca.vertcat(dq, ddq, *output.rates)
+    dx = ca.vertcat(dq, ddq, *rates)
     cop = LoopTerms(loop, q, dq, r, p).line(q, dq, tau[1]).cop(tau[0])
-    out = {"tau": tau, "cop": cop, "head": dip.head_position_fn(q), "tau_nominal": terms.tau0,
-           **(output.signals or {})}
+    out = {"tau": tau, "cop": cop, "head": dip.head_position_fn(q), "tau_nominal": tau0,
+           **dict(zip(signals, values, strict=True))}
     if tuple((k, v.numel()) for k, v in out.items()) != loop.output_layout:
         raise NoiseError(f"the noisy loop's outputs differ from the loop's ({loop.output_layout})")
     ode = ca.Function("noisy_closed_loop", [x, r, p, w], [dx], ["x", "r", "p", "w"], ["dx"])
