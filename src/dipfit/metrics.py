@@ -11,6 +11,17 @@
 - [`hysteresis_width`][dipfit.metrics.hysteresis_width]: up-sweep minus down-sweep transition frequency.
 - [`sway_measures`][dipfit.metrics.sway_measures]: sway measures of a centre-of-pressure signal,
   as the PDS authors computed them (below).
+- The hallmarks of coordination dynamics, for simulated and recorded data alike:
+  [`cycle_phases`][dipfit.metrics.cycle_phases] (the relative phase per target cycle),
+  [`phase_fluctuations`][dipfit.metrics.phase_fluctuations] (per step, the SD across cycles:
+  critical fluctuations), [`relaxation_time`][dipfit.metrics.relaxation_time] (after a
+  perturbation: critical slowing down), [`switching_time`][dipfit.metrics.switching_time] (when
+  and how fast a record switches mode, on chirps of different rates) and
+  [`persistence`][dipfit.metrics.persistence] (which mode, started inside the hysteresis band,
+  persists: multistability). tests/test_hallmarks.py validates each on a linear
+  Ornstein-Uhlenbeck phase and on the noisy HKB model (Haken, Kelso & Bunz 1985; Schoener,
+  Haken & Kelso 1986), whose linearisation about anti-phase, d psi = -(4 b - a) psi dt + ...,
+  gives the relaxation time 1 / (4 b - a) and the variance Q / (2 (4 b - a)).
 
 Angles in, radians; phases out, degrees. The Hilbert transform is taken over the whole record
 so that every step sees the same analytic signal, without edge effects at step boundaries.
@@ -57,13 +68,19 @@ if TYPE_CHECKING:
 __all__ = [
     "STEP_COLUMNS",
     "VISIT_COLUMNS",
+    "Relaxation",
     "SwayMeasures",
+    "Switch",
     "analytic_signal",
     "butterworth",
+    "cycle_phases",
     "hysteresis_width",
     "moving_phase",
     "moving_phase_columns",
+    "persistence",
+    "phase_fluctuations",
     "relative_phase",
+    "relaxation_time",
     "step_columns",
     "step_metrics",
     "step_runs",
@@ -71,6 +88,7 @@ __all__ = [
     "sway_measures",
     "sway_statistics",
     "sweep_transitions",
+    "switching_time",
     "transition_frequency",
     "whole_periods",
 ]
@@ -561,6 +579,359 @@ def hysteresis_width(up_transition: float | None, down_transition: float | None)
     if up_transition is None or down_transition is None:
         return None
     return float(up_transition - down_transition)
+
+
+# -- hallmarks of coordination dynamics: fluctuations, relaxation, switching, multistability -----
+# Plain arrays in (a simulated ensemble's or a subject's), so that the model and the people are
+# measured alike. Phases in degrees; times in seconds.
+
+
+def _complete_cycles(target_phase: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(cycle number of each sample, the cycle numbers whose samples span the whole cycle)."""
+    cycle = np.floor(target_phase / (2 * np.pi) + 1e-9).astype(int)
+    advance = np.max(np.diff(target_phase)) * 1.01 if target_phase.size > 1 else 0.0
+    numbers = np.unique(cycle)
+    first = np.searchsorted(cycle, numbers, side="left")
+    last = np.searchsorted(cycle, numbers, side="right") - 1
+    whole = ((target_phase[first] - 2 * np.pi * numbers) <= advance) & \
+            ((2 * np.pi * (numbers + 1) - target_phase[last]) <= advance)
+    return cycle, numbers[whole]
+
+
+def cycle_phases(time, phi_deg, target_phase) -> dict[str, np.ndarray]:
+    """The relative phase per cycle of the target: its circular mean over each complete cycle.
+
+    A cycle is a 2 pi turn of the target's phase (k <= phase / 2 pi < k + 1); a cycle the record
+    cuts is left out.
+
+    Parameters
+    ----------
+    time : array (N,)
+        Sample times [s].
+    phi_deg : array (N,)
+        Relative phase [deg] ([`relative_phase`][dipfit.metrics.relative_phase]).
+    target_phase : array (N,)
+        The target's phase, unwrapped and increasing [rad] (a simulation's ``phase``; for a
+        recorded target ``numpy.unwrap(numpy.angle(analytic_signal(target - target.mean())))``).
+
+    Returns
+    -------
+    dict of numpy.ndarray (K,)
+        ``cycle`` (its number), ``time_s`` (its middle [s]), ``phase_deg`` (the circular mean of
+        the relative phase over it, in [-180, 180] deg), ``samples``.
+
+    Raises
+    ------
+    DataError
+        When the arrays differ in length or the target's phase decreases.
+    """
+    time, phi, phase = (np.asarray(a, dtype=float).ravel() for a in (time, phi_deg, target_phase))
+    if not (time.size == phi.size == phase.size):
+        raise DataError(f"time, phi_deg and target_phase have {time.size}, {phi.size} and {phase.size} samples: "
+                        "give one value per sample in each")
+    if phase.size > 1 and np.any(np.diff(phase) < 0):
+        raise DataError("target_phase decreases: give the target's unwrapped phase [rad] (numpy.unwrap)")
+    cycle, numbers = _complete_cycles(phase)
+    keep = np.isin(cycle, numbers) & np.isfinite(phi)
+    index = np.searchsorted(numbers, cycle[keep])
+    counts = np.bincount(index, minlength=numbers.size)
+    z = np.exp(1j * np.radians(phi[keep]))
+    mean = np.bincount(index, z.real, numbers.size) + 1j * np.bincount(index, z.imag, numbers.size)
+    centre = np.bincount(index, time[keep], numbers.size) / np.maximum(counts, 1)
+    ok = counts > 0
+    return {"cycle": numbers[ok], "time_s": centre[ok], "phase_deg": np.degrees(np.angle(mean[ok])),
+            "samples": counts[ok]}
+
+
+def _spread(values_deg: np.ndarray) -> tuple[float, float]:
+    """(|circular mean|, SD about it) of phases [deg]: the values unwrapped about their circular
+    mean, so that a mode near 180 deg is not folded."""
+    centre = np.angle(np.mean(np.exp(1j * np.radians(values_deg))))
+    unwrapped = np.degrees(np.angle(np.exp(1j * (np.radians(values_deg) - centre))))
+    sd = float(np.std(unwrapped, ddof=1)) if unwrapped.size > 1 else float("nan")
+    return abs(float(np.degrees(centre))), sd
+
+
+def phase_fluctuations(time, phi_deg, target_phase, labels, *, skip: int = 1) -> dict[str, np.ndarray]:
+    """Per frequency step: the SD across cycles of the per-cycle relative phase (critical fluctuations).
+
+    Per step, the per-cycle relative phases ([`cycle_phases`][dipfit.metrics.cycle_phases]) after
+    the step's first ``skip`` cycles (the transient of the frequency change) give ``sd_deg``, their
+    SD about their circular mean (``ddof=1``), and ``phase_deg``, the |circular mean|. For a
+    relative phase that fluctuates as a linear Ornstein-Uhlenbeck process of rate k and intensity
+    Q about its mean, each cycle's value is a window mean over the period T and the SD is
+    ``sqrt(Q / (2 k) 2 (k T - 1 + exp(-k T)) / (k T)^2)`` (tests/test_hallmarks.py).
+
+    Parameters
+    ----------
+    time : array (N,)
+        Sample times [s].
+    phi_deg : array (N,)
+        Relative phase [deg].
+    target_phase : array (N,)
+        The target's unwrapped phase [rad].
+    labels : array (N,)
+        Step label (the step's frequency [Hz]) of each sample.
+    skip : int
+        Cycles left out at the start of each step, default 1.
+
+    Returns
+    -------
+    dict of numpy.ndarray
+        A value per step in the order of the record: ``frequency_hz``, ``cycles`` (used),
+        ``phase_deg``, ``sd_deg`` (NaN with fewer than 2 cycles).
+
+    Raises
+    ------
+    DataError
+        When the arrays differ in length.
+    """
+    time, phi, phase, labels = (np.asarray(a, dtype=float).ravel() for a in (time, phi_deg, target_phase, labels))
+    if not (time.size == phi.size == phase.size == labels.size):
+        raise DataError(f"time, phi_deg, target_phase and labels have {time.size}, {phi.size}, {phase.size} and "
+                        f"{labels.size} samples: give one value per sample in each")
+    rows = {"frequency_hz": [], "cycles": [], "phase_deg": [], "sd_deg": []}
+    for start, stop, label in step_runs(labels):
+        per = cycle_phases(time[start:stop], phi[start:stop], phase[start:stop] - phase[start])
+        values = per["phase_deg"][per["cycle"] >= skip]
+        mean, sd = _spread(values) if values.size else (float("nan"), float("nan"))
+        for key, value in zip(rows, (label, values.size, mean, sd), strict=True):
+            rows[key].append(value)
+    return {key: np.asarray(value, dtype=float if key != "cycles" else int) for key, value in rows.items()}
+
+
+@dataclass(frozen=True)
+class Relaxation:
+    """An exponential relaxation ``y(t) = amplitude exp(-(t - start) / time) + offset``
+    ([`relaxation_time`][dipfit.metrics.relaxation_time])."""
+
+    time: float
+    """The relaxation time [s] (NaN when the fit failed)."""
+    time_se: float
+    """Its standard error from the fit [s] (residuals taken as independent: an ensemble's
+    calibration, not one fit, says how far to trust it)."""
+    amplitude: float
+    """The deviation at ``start`` [unit of the input]."""
+    offset: float
+    """The value it relaxes to [unit of the input] (the one given, when fixed)."""
+    success: bool
+    """True when the fit converged to a positive time."""
+    message: str
+    """What happened, in words."""
+
+
+def relaxation_time(time, deviation, *, start: float, window: float | None = None,
+                    offset: float | None = 0.0) -> Relaxation:
+    """The relaxation time of a deviation after a perturbation at ``start`` (critical slowing down).
+
+    The deviation (of a relative phase from its settled value, say, per cycle or per sample) is
+    averaged over the trials, then ``amplitude exp(-(t - start) / tau) + offset`` is fitted by
+    least squares over ``start <= t <= start + window``, from a log-linear first guess. For a
+    linear system relaxing at rate k the mean deviation is exactly ``A exp(-k t)``: tau = 1/k.
+    Perturbed and unperturbed trials that share their noise (one seed) give a deviation with the
+    noise cancelled to first order: its relaxation is the linear response's.
+
+    Parameters
+    ----------
+    time : array (N,)
+        Times [s].
+    deviation : array (N,) or (trials, N)
+        The deviation [any unit]; NaN (a fallen trial) is left out of the mean.
+    start : float
+        When the perturbation ended [s].
+    window : float, optional
+        How long after ``start`` to fit [s]; default to the end of the record.
+    offset : float or None
+        The value the deviation relaxes to: fixed (default 0), or None to fit it too.
+
+    Returns
+    -------
+    Relaxation
+        The fitted time, its SE, amplitude and offset.
+
+    Raises
+    ------
+    DataError
+        When ``deviation`` does not have one value per time, or fewer than 3 times fall in the window.
+    """
+    from scipy.optimize import curve_fit
+
+    time = np.asarray(time, dtype=float).ravel()
+    y = np.asarray(deviation, dtype=float)
+    y = y[None, :] if y.ndim == 1 else y
+    if y.ndim != 2 or y.shape[1] != time.size:
+        raise DataError(f"deviation has shape {np.shape(deviation)}: give (N,) or (trials, N) for {time.size} times")
+    with np.errstate(invalid="ignore"):
+        mean = np.nanmean(np.where(np.isfinite(y), y, np.nan), axis=0) if np.isfinite(y).any() else y[0]
+    end = time[-1] if window is None else start + window
+    use = (time >= start) & (time <= end) & np.isfinite(mean)
+    if use.sum() < 3:
+        raise DataError(f"only {int(use.sum())} times fall between start = {start} s and {end} s: give a window "
+                        "with at least 3")
+    s, v = time[use] - start, mean[use]
+    base = 0.0 if offset is None else offset
+    head = np.abs(v - base) > 0.2 * np.abs(v[0] - base)
+    head[0] = True
+    head = head & (np.cumsum(~head) == 0)  # the first run of samples above a fifth of the start
+    if head.sum() >= 2:
+        slope = np.polyfit(s[head], np.log(np.abs(v[head] - base)), 1)[0]
+        guess = -1.0 / slope if slope < 0 else (s[-1] - s[0]) / 3
+    else:
+        guess = max(s[1] if s.size > 1 else 1.0, (s[-1] - s[0]) / 10)
+    amplitude0 = v[0] - base
+    try:
+        if offset is None:
+            params, cov = curve_fit(lambda t, a, tau, c: a * np.exp(-t / tau) + c, s, v, p0=[amplitude0, guess, base],
+                                    maxfev=5000)
+            a, tau, c = params
+        else:
+            params, cov = curve_fit(lambda t, a, tau: a * np.exp(-t / tau) + offset, s, v, p0=[amplitude0, guess],
+                                    maxfev=5000)
+            (a, tau), c = params, float(offset)
+        se = float(np.sqrt(cov[1, 1])) if np.all(np.isfinite(cov)) else float("nan")
+    except (RuntimeError, ValueError) as exc:
+        return Relaxation(float("nan"), float("nan"), float("nan"), float("nan"), False, f"the fit failed: {exc}")
+    ok = bool(np.isfinite(tau) and tau > 0)
+    return Relaxation(float(tau), se, float(a), float(c), ok,
+                      "relaxed" if ok else "no relaxation: the fitted time is not positive")
+
+
+@dataclass(frozen=True)
+class Switch:
+    """A switch of coordination mode in a record ([`switching_time`][dipfit.metrics.switching_time]).
+    Times [s] and frequencies [Hz] are None where the record does not reach them."""
+
+    time: float | None
+    """When |relative phase| crossed the threshold (90 deg) [s], interpolated."""
+    frequency: float | None
+    """The target's frequency then [Hz] (None without a frequency)."""
+    onset: float | None
+    """When it left its starting mode: crossed 90 -+ ``band`` on the way [s]."""
+    end: float | None
+    """When it reached the other: crossed 90 +- ``band`` [s]."""
+
+    @property
+    def duration(self) -> float | None:
+        """``end - onset`` [s]: how long the switch took."""
+        return None if self.onset is None or self.end is None else self.end - self.onset
+
+
+def _crossing(time: np.ndarray, y: np.ndarray, level: float, rising: bool) -> float | None:
+    """The first time ``y`` crosses ``level`` upward (``rising``) or downward, interpolated."""
+    above = y >= level if rising else y <= level
+    hits = np.flatnonzero(above[1:] & ~above[:-1]) + 1
+    if above[0]:
+        return float(time[0])
+    if not hits.size:
+        return None
+    k = hits[0]
+    return float(time[k - 1] + (level - y[k - 1]) * (time[k] - time[k - 1]) / (y[k] - y[k - 1]))
+
+
+def switching_time(time, abs_phase_deg, frequency=None, *, threshold: float = 90.0, band: float = 45.0,
+                   smooth_s: float = 0.0) -> Switch:
+    """When and how fast a record switches mode: |relative phase| crossing ``threshold``.
+
+    The direction is read from the start: below the threshold, an in-phase start rising to
+    anti-phase (a chirp up); above it, the reverse. ``onset`` and ``end`` are the crossings of
+    ``threshold -+ band`` before and after the switch (45 and 135 deg by default; the onset is the
+    last crossing of the starting side's level before the switch), their difference the
+    [`duration`][dipfit.metrics.Switch.duration]. Per-cycle values
+    ([`cycle_phases`][dipfit.metrics.cycle_phases], their absolute values and middles) suit a
+    noisy record; ``smooth_s`` averages per-sample values over a moving window instead.
+
+    Parameters
+    ----------
+    time : array (N,)
+        Times [s], increasing.
+    abs_phase_deg : array (N,)
+        |relative phase| [deg].
+    frequency : array (N,), optional
+        The target's frequency at each time [Hz].
+    threshold : float
+        The level that marks the switch [deg], default 90.
+    band : float
+        Half-width of the transition band [deg], default 45.
+    smooth_s : float
+        Moving-average window [s], default 0 (none).
+
+    Returns
+    -------
+    Switch
+        The crossing's time and frequency, the onset, the end.
+
+    Raises
+    ------
+    DataError
+        When the arrays differ in length, or the band does not fit inside [0, 180] deg.
+    """
+    time = np.asarray(time, dtype=float).ravel()
+    y = np.asarray(abs_phase_deg, dtype=float).ravel()
+    if y.size != time.size or (frequency is not None and np.size(frequency) != time.size):
+        raise DataError(f"time and abs_phase_deg (and frequency) differ in length ({time.size}, {y.size}): give "
+                        "one value per time")
+    if not (0 < band and 0 <= threshold - band and threshold + band <= 180):
+        raise DataError(f"threshold = {threshold} deg and band = {band} deg: the band must lie inside [0, 180] deg")
+    if smooth_s > 0 and time.size > 1:
+        width = max(1, int(round(smooth_s / np.median(np.diff(time)))))
+        finite = np.isfinite(y)
+        kernel = np.ones(width)
+        # The mean of the finite values inside each window, the edges' windows cut short.
+        with np.errstate(invalid="ignore"):
+            y = np.convolve(np.where(finite, y, 0.0), kernel, mode="same") / np.convolve(finite * 1.0, kernel,
+                                                                                         mode="same")
+    ok = np.isfinite(y)
+    time, y = time[ok], y[ok]
+    f = None if frequency is None else np.asarray(frequency, dtype=float).ravel()[ok]
+    if time.size < 2:
+        return Switch(None, None, None, None)
+    rising = y[0] < threshold
+    crossed = _crossing(time, y, threshold, rising)
+    if crossed is None:
+        return Switch(None, None, None, None)
+    k = int(np.searchsorted(time, crossed))
+    start_level, end_level = (threshold - band, threshold + band) if rising else (threshold + band, threshold - band)
+    before = y[: k + 1]
+    # The onset: the last time before the switch that the phase was on its starting side.
+    back = _crossing(time[: k + 1][::-1], before[::-1], start_level, not rising)
+    onset = None if back is None else back
+    end = _crossing(time[k:], y[k:], end_level, rising) if k < time.size else None
+    freq = None if f is None else float(np.interp(crossed, time, f))
+    return Switch(crossed, freq, onset, end)
+
+
+def persistence(cycle_abs_phase_deg, start_deg: float, *, margin: float = 45.0) -> np.ndarray:
+    """Per trial: whether a mode persisted, |relative phase| staying within ``margin`` of where it started.
+
+    Multistability: trials started in each mode at the same frequency (inside the hysteresis
+    band both persist; outside it one gives way).
+
+    Parameters
+    ----------
+    cycle_abs_phase_deg : array (K,) or (trials, K)
+        Per-cycle |relative phase| [deg] over the test; NaN (a fallen trial) counts as not persisting.
+    start_deg : float
+        The starting mode [deg]: 0 for in-phase, 180 for anti-phase.
+    margin : float
+        How far from it a cycle may lie [deg], default 45.
+
+    Returns
+    -------
+    numpy.ndarray of bool (trials,)
+        True where every cycle stayed within ``margin`` of ``start_deg``.
+
+    Raises
+    ------
+    DataError
+        For a margin outside (0, 90] deg or a start outside [0, 180] deg.
+    """
+    if not (0 < margin <= 90) or not (0 <= start_deg <= 180):
+        raise DataError(f"start_deg = {start_deg} and margin = {margin}: need a start in [0, 180] deg and a margin "
+                        "in (0, 90] deg")
+    values = np.asarray(cycle_abs_phase_deg, dtype=float)
+    values = values[None, :] if values.ndim == 1 else values
+    with np.errstate(invalid="ignore"):
+        return np.all(np.abs(values - start_deg) <= margin, axis=1)
 
 
 # -- sway measures of a centre-of-pressure signal -----------------------------------------------
