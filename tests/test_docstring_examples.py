@@ -13,13 +13,15 @@ import importlib
 import pytest
 
 MODULES = ["dipfit.anthropometrics", "dipfit.model", "dipfit.controller.loop", "dipfit.controller.gains",
-           "dipfit.protocols", "dipfit.simulation", "dipfit.io.trial", "dipfit.metrics"]
+           "dipfit.protocols", "dipfit.simulation", "dipfit.io.trial", "dipfit.metrics", "dipfit.noise",
+           "dipfit.ensemble"]
 
 #: The entry points that must carry an example (by qualified name in their module).
 REQUIRED = {"dipfit.anthropometrics": ["Body.from_anthropometrics"], "dipfit.model": ["DIP"],
             "dipfit.controller.loop": ["ClosedLoop"], "dipfit.controller.gains": ["Gains.default_for"],
             "dipfit.protocols": ["stepped"], "dipfit.simulation": ["simulate"], "dipfit.io.trial": ["read_trial"],
-            "dipfit.metrics": ["relative_phase", "transition_frequency"]}
+            "dipfit.metrics": ["relative_phase", "transition_frequency"], "dipfit.noise": ["MotorNoise"],
+            "dipfit.ensemble": ["simulate_ensemble"]}
 
 FLAGS = doctest.NORMALIZE_WHITESPACE | doctest.ELLIPSIS
 

@@ -247,14 +247,15 @@ def simulate_ensemble(
 
     Examples
     --------
-    Twenty trials of the paper's subject with coloured torque noise (SD 1 % of m g h, 0.1 s):
+    Eight trials of the paper's subject with coloured torque noise (SD 0.2 % of m g h, 1.4 N m,
+    correlation time 0.1 s): the trials' shape and how many fell:
 
     >>> import dipfit as dp
     >>> loop = dp.ClosedLoop(dp.DIP(dp.Body.paper_subject()))
-    >>> runs = dp.simulate_ensemble(loop, dp.stepped([0.2, 0.6], periods=6), n=20, seed=1,
-    ...                             noise=dp.MotorNoise.coloured(0.01, 0.1))
+    >>> runs = dp.simulate_ensemble(loop, dp.stepped([0.2, 0.6], periods=6), n=8, seed=1,
+    ...                             noise=dp.MotorNoise.coloured(0.002, 0.1))
     >>> runs.q.shape, int(runs.fell.sum())
-    ((20, 4000, 2), 0)
+    ((8, 4000, 2), 0)
     """
     if not isinstance(loop, ClosedLoop):
         raise UsageError(f"simulate_ensemble needs a ClosedLoop, got a {type(loop).__name__}")

@@ -14,7 +14,7 @@
 
 **The noise.** With m the body's moving mass (legs and trunk, the feet excluded), g gravity and
 h the height of its centre of mass above the ankle when upright (``Body.moving_mass`` and
-``Body.upright_com_height``; m g h = 6.2e2 N m for the paper's subject), the torque noise at
+``Body.upright_com_height``; m g h = 7.2e2 N m for the paper's subject), the torque noise at
 joint j is ``w_j(t) = intensity_j m g h xi_j(t)`` with ``xi_j`` unit white noise
 (``<xi(t) xi(t')> = delta(t - t')``): ``intensity`` is the square root of the torque's two-sided
 power spectral density as a fraction of m g h, in s^(1/2). The same m g h scales both joints, so
@@ -85,8 +85,8 @@ class MotorNoise:
 
     >>> import dipfit as dp
     >>> noise = dp.MotorNoise.coloured(0.02, 0.1)
-    >>> [round(float(s), 2) for s in noise.torque_sd(dp.Body.paper_subject())]
-    [12.4, 12.4]
+    >>> [round(float(s), 1) for s in noise.torque_sd(dp.Body.paper_subject())]
+    [14.4, 14.4]
     """
 
     intensity: tuple[float, float] | float = 0.0
@@ -390,7 +390,7 @@ def stochastic_step(ode: ca.Function, h: float, substeps: int, *, outputs: ca.Fu
         ``noisy_sample_step(x, column, p) -> (x_next, y)``, ``column`` the stacked
         ``vec(stages)`` (the input r at t, t + h/2, t + h, ... of the sample, ``n_r`` by
         ``2 substeps + 1``) and ``vec(noise)`` (the held noise of each step, ``n_w`` by
-        ``substeps``): the layout [`dipfit._compile.rollout`][dipfit._compile.rollout] runs over
+        ``substeps``): the layout ``dipfit._compile.rollout`` runs over
         the samples.
     """
     n_x, n_r, n_p, n_w = ode.size1_in(0), ode.size1_in(1), ode.size1_in(2), ode.size1_in(3)
