@@ -9,7 +9,8 @@ import pytest
 from dipfit.progress import silent
 
 
-@pytest.mark.parametrize("name", ["hysteresis", "saturation", "sensitivity", "identifiability", "cohort"])
+@pytest.mark.parametrize("name", ["hysteresis", "saturation", "sensitivity", "identifiability", "cohort",
+                                  "hallmarks"])
 def test_quick_study_writes_csv_and_figure(tmp_path, name):
     jobs = ["--jobs", "2"] if name == "sensitivity" else []  # the sweep on two joblib workers
     result = subprocess.run([sys.executable, "-m", "dipfit.cli", "study", name, "--quick", *jobs, "--out", "out"],
@@ -44,6 +45,22 @@ def test_quick_study_writes_csv_and_figure(tmp_path, name):
         assert ((mid.delta_chi2 / mid.quadratic).between(1 / 1.5, 1.5)).all()
         kd = profiles[profiles.parameter == "kd_ankle"].sort_values("value")
         assert kd.partner_value.is_monotonic_decreasing  # the kd/damping trade-off, seen directly
+    if name == "hallmarks":
+        # The paper's subject, 4 trials: the in-phase fluctuations grow towards the transition,
+        # both modes hold at 0.30 Hz (inside its hysteresis band, 0.26-0.36 Hz on 400 s chirps),
+        # every up chirp switches near the deterministic 0.377 Hz.
+        steps = pd.read_csv(tmp_path / "out" / "hallmarks_fluctuations.csv").set_index("frequency_hz")
+        assert list(steps["mode"]) == ["in-phase", "in-phase", "anti-phase"]
+        assert steps.sd_deg[0.25] > steps.sd_deg[0.15] + 2 * max(steps.sd_se_deg[0.25], steps.sd_se_deg[0.15])
+        both = pd.read_csv(tmp_path / "out" / "hallmarks_multistability.csv")
+        assert (both.persisted == 1.0).all() and set(both.start) == {"in-phase", "anti-phase"}
+        chirps = pd.read_csv(tmp_path / "out" / "hallmarks_switching.csv").set_index("direction")
+        assert chirps.switched["up"] == chirps.trials["up"] == 4
+        assert abs(chirps.switch_hz["up"] - chirps.deterministic_hz["up"]) < 0.02
+        relaxation = pd.read_csv(tmp_path / "out" / "hallmarks_relaxation.csv")
+        assert (relaxation.relaxation_s > 0).all()
+        assert set(table.hallmark) == {"critical fluctuations", "critical slowing down", "switching against sweep rate",
+                                       "hysteresis", "multistability"}
 
 
 def test_cohort_on_joblib_and_dask_agree_and_a_restart_redoes_nothing(tmp_path):
@@ -183,7 +200,9 @@ def test_map_tasks_gives_the_same_results_in_order_on_every_backend():
 
 @pytest.mark.parametrize(("args", "message"), [
     (["coupling", "--quick", "--scheduler", "127.0.0.1:8786"], "not a Dask scheduler address"),
-    (["sensitivity", "--quick", "--scheduler", "local"], "--scheduler applies to the cohort and coupling studies"),
+    (["sensitivity", "--quick", "--scheduler", "local"],
+     "--scheduler applies to the cohort, coupling and hallmarks studies"),
+    (["hallmarks", "--quick", "--scheduler", "127.0.0.1:8786"], "not a Dask scheduler address"),
     (["coupling", "--quick", "--trials", "."], "--trials applies to the cohort study only"),
 ])
 def test_study_options_that_do_not_apply_are_refused_in_one_line(tmp_path, args, message):

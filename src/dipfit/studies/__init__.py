@@ -16,6 +16,9 @@ that writes a tidy CSV and figures into ``out``; ``dipfit study NAME [--quick] -
   likelihoods of the coupled pairs (kp/stiffness, kd/damping at the ankle), on a twin or a trial.
 - ``cohort``: fit a folder of trials in parallel (joblib or Dask), resumable, with the gains'
   mean and SD across subjects per step.
+- ``hallmarks``: with motor noise, ensembles of trials measure the hallmarks of coordination
+  dynamics on three bodies: critical fluctuations (per-step SD across cycles), relaxation after a
+  torque pulse (critical slowing down), switching on chirps of several rates, and multistability.
 - ``coupling``: the paper's linear fits of twins with nonlinear passive joints (how the fitted
   stiffness and damping drift and couple with kp and kd), and the model selection between the
   linear model per step and the nonlinear ones shared by all steps (joblib or Dask).
@@ -27,6 +30,7 @@ the gains change, so a point costs the integration alone (about 0.15 s for 436 s
 from dipfit.studies.bodies import study_bodies
 from dipfit.studies.cohort import fit_subject, make_synthetic_cohort, map_tasks, study_cohort
 from dipfit.studies.coupling import study_coupling
+from dipfit.studies.hallmarks import study_hallmarks
 from dipfit.studies.hysteresis import study_hysteresis
 from dipfit.studies.identifiability import study_identifiability
 from dipfit.studies.saturation import study_saturation
@@ -41,6 +45,7 @@ STUDIES = {
     "identifiability": study_identifiability,
     "cohort": study_cohort,
     "coupling": study_coupling,
+    "hallmarks": study_hallmarks,
 }
 
 __all__ = [
@@ -52,6 +57,7 @@ __all__ = [
     "study_bodies",
     "study_cohort",
     "study_coupling",
+    "study_hallmarks",
     "study_hysteresis",
     "study_identifiability",
     "study_saturation",
