@@ -186,20 +186,26 @@ def test_ensemble_refuses_bad_arguments_in_one_line(short_loop, body):
         dp.simulate_ensemble(body, protocol, noise=noise)
 
 
-@pytest.mark.parametrize("coloured", [False, pytest.param(True, marks=pytest.mark.slow)])
-def test_body_sway_has_the_variance_of_the_linearised_loop(body, coloured):
-    """The paper's subject without the saturation, the target still (1 um), small torque noise:
+@pytest.mark.parametrize(("who", "coloured"), [("paper", False), pytest.param("paper", True, marks=pytest.mark.slow),
+                                               pytest.param("other", False, marks=pytest.mark.slow)])
+def test_body_sway_has_the_variance_of_the_linearised_loop(body, who, coloured):
+    """A body without the saturation, the target still (1 um), small torque noise:
     the joint angles' stationary variances are those of the loop linearised about its still
     posture, by the Lyapunov equation A P + P A' + G S G' = 0 (noise entering through M(q)^-1;
     coloured noise as two more Ornstein-Uhlenbeck states), within 3 % (the estimate's SE is
     asserted below 1 %). An independent check of the units (m g h) and of the integrator on the
-    body's own modes (-2.3 +- 4.8j, -8.3 and -17 1/s)."""
+    body's own modes (paper's subject: -2.3 +- 4.8j, -8.3 and -17 1/s). Also a body and a noise
+    level the project does not ship (63 kg, 1.69 m, 0.23 m foot, de Leva female; 0.3 % and
+    0.15 %)."""
     import scipy.linalg
 
+    if who == "other":
+        body = dp.Body.from_anthropometrics(63.0, 1.69, foot_length=0.23, table="deleva-female")
     dip = dp.DIP(body)
     loop = dp.ClosedLoop(dip, saturation=False)
     protocol = dp.stepped([0.2], periods=40, amplitude=1e-6)  # 200 s
-    noise = MotorNoise.coloured((0.004, 0.002), 0.05) if coloured else MotorNoise((0.002, 0.001))
+    noise = MotorNoise.coloured((0.004, 0.002), 0.05) if coloured else MotorNoise(
+        (0.003, 0.0015) if who == "other" else (0.002, 0.001))
     det = dp.simulate(loop, protocol)
     ens = dp.simulate_ensemble(loop, protocol, noise=noise, n=64, seed=5)
     centre = det.protocol.offset
