@@ -276,16 +276,20 @@ def _figure(tables: dict[str, pd.DataFrame], noise_words: str):
     axes[0, 0].set(xlabel="target frequency [Hz]", ylabel="SD across cycles of the relative phase [deg]",
                    title="(a) fluctuations per step (x: the step that switches)")
     for name, group in rx.groupby("body", sort=False):
-        axes[0, 1].errorbar(group.frequency_hz, group.relaxation_s, yerr=group.relaxation_se_s, fmt="o-", ms=3,
+        axes[0, 1].errorbar(group.frequency_hz, group.relaxation_s, yerr=group.relaxation_se_s, fmt="-", lw=1,
                             color=colours.get(name), label=name)
+        anti = group.phase_deg > 90
+        axes[0, 1].plot(group.frequency_hz[~anti], group.relaxation_s[~anti], "o", ms=4, color=colours.get(name))
+        axes[0, 1].plot(group.frequency_hz[anti], group.relaxation_s[anti], "o", ms=4, mfc="white",
+                        color=colours.get(name))
     axes[0, 1].set(xlabel="target frequency [Hz]", ylabel="relaxation time after a hip pulse [s]",
-                   title="(b) relaxation of the relative phase")
+                   title="(b) relaxation of the relative phase (open: anti-phase)")
     for (name, direction), group in sw.groupby(["body", "direction"], sort=False):
-        axes[1, 0].errorbar(group.rate_hz_per_s * 1000, group.switch_hz, yerr=group.switch_sd_hz,
+        axes[1, 0].errorbar(group.rate_hz_per_s.abs() * 1000, group.switch_hz, yerr=group.switch_sd_hz,
                             fmt="o-" if direction == "up" else "s--", ms=4, color=colours.get(name),
                             label=f"{name}, {direction}")
-    axes[1, 0].set(xlabel="chirp rate [mHz/s]", ylabel="switching frequency [Hz] (SD across trials)",
-                   title="(c) switching on chirps of different rates")
+    axes[1, 0].set(xlabel="chirp rate |df/dt| [mHz/s]", ylabel="switching frequency [Hz] (SD across trials)",
+                   title="(c) switching on chirps of different rates (up: solid, down: dashed)")
     for (name, start), group in ms.groupby(["body", "start"], sort=False):
         axes[1, 1].plot(group.frequency_hz, 100 * group.persisted, "o-" if start == "in-phase" else "s--", ms=4,
                         color=colours.get(name), label=f"{name}, from {start}")
