@@ -79,7 +79,11 @@ def _loop(spec: BodySpec) -> ClosedLoop:
     return ClosedLoop(DIP(spec.body()))
 
 
-def _mode(phase_deg: float) -> str:
+def _mode(phase_deg: float, sd_deg: float = 0.0) -> str:
+    """A step's mode: in-phase under 45 deg, anti-phase over 135 deg, steadily (SD across cycles
+    under 30 deg, as the bodies study reads a step); otherwise the step that switches."""
+    if not sd_deg < 30:
+        return "switching"
     return "in-phase" if phase_deg < 45 else "anti-phase" if phase_deg > 135 else "switching"
 
 
@@ -97,7 +101,8 @@ def _fluctuations(spec: BodySpec, noise: MotorNoise, n: int, seed: int, threads,
     rows = []
     for k, f in enumerate(frequencies):
         rows.append({"body": spec.name, "frequency_hz": float(f), "phase_deg": float(np.nanmean(phase[:, k])),
-                     "mode": _mode(float(np.nanmean(phase[:, k]))), "sd_deg": float(np.nanmean(sd[:, k])),
+                     "mode": _mode(float(np.nanmean(phase[:, k])), float(np.nanmean(sd[:, k]))),
+                     "sd_deg": float(np.nanmean(sd[:, k])),
                      "sd_se_deg": float(np.nanstd(sd[:, k], ddof=1) / np.sqrt(max(1, np.isfinite(sd[:, k]).sum())))
                      if sd.shape[0] > 1 else float("nan"),
                      "sd_deterministic_deg": float(det_per["sd_deg"][k]), "trials": len(per),
