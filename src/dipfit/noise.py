@@ -9,7 +9,7 @@
   as an input, ``(x, r, p, w) -> dx``;
 - [`stochastic_step`][dipfit.noise.stochastic_step]: one output sample of the stochastic
   integrator (``substeps`` RK4 steps, [`rk4`][dipfit.integrate.rk4], with the noise held over
-  each step), the CasADi function that [`simulate_ensemble`][dipfit.simulation.simulate_ensemble]
+  each step), the CasADi function that [`simulate_ensemble`][dipfit.ensemble.simulate_ensemble]
   compiles with a C loop over the samples and runs for every trial.
 
 **The noise.** With m the body's moving mass (legs and trunk, the feet excluded), g gravity and
