@@ -286,7 +286,8 @@ def simulate_ensemble(
             raise NoiseError("torque(t) returned values that are not finite")
     body, gravity = loop.dip.body, loop.dip.gravity
     children = np.random.SeedSequence(int(seed)).spawn(n)
-    states_all = np.empty((n, m, loop.n_states))
+    q, dq = np.empty((n, m, 2)), np.empty((n, m, 2))
+    first = np.empty((m, loop.n_states))  # the first trial's whole state, for the step's check
     layout = dict(loop.output_layout)
     rows = {}
     row = 0
@@ -302,8 +303,10 @@ def simulate_ensemble(
             w[:, :2] += extra_torque
         columns = np.hstack([sim.stages, w.reshape(m, s * noise.channels)])
         states, outputs = integrator(x0, columns, p)
-        states_all[i, 0] = x0
-        states_all[i, 1:] = states[: m - 1]
+        q[i, 0], dq[i, 0] = x0[0:2], x0[2:4]
+        q[i, 1:], dq[i, 1:] = states[: m - 1, 0:2], states[: m - 1, 2:4]
+        if i == 0:
+            first[0], first[1:] = x0, states[: m - 1]
         tau[i] = outputs[:, rows["tau"]]
         cop[i] = outputs[:, rows["cop"]][:, 0]
         head[i] = outputs[:, rows["head"]][:, 0]
@@ -316,7 +319,6 @@ def simulate_ensemble(
     else:
         with ThreadPoolExecutor(max_workers=min(threads, n)) as pool:
             list(pool.map(one, range(n)))
-    q, dq = states_all[:, :, 0:2], states_all[:, :, 2:4]
     beyond = ~np.all(np.isfinite(q), axis=2) | np.any(np.abs(q) > FALL_ANGLE, axis=2)  # (n, m)
     fell = beyond.any(axis=1)
     for i in np.flatnonzero(fell):
@@ -326,7 +328,7 @@ def simulate_ensemble(
     time = np.arange(m) * sim.dt
     # The step's stability along the first trial (every trial sees the same loop and step; the
     # noise moves the states it is checked at by little).
-    first = states_all[0][np.all(np.isfinite(states_all[0]), axis=1)]
+    first = first[np.all(np.isfinite(first), axis=1)]
     every = np.arange(0, first.shape[0], max(1, round(STIFFNESS_STRIDE_S / sim.dt)))
     verdict = stiff_mode(loop, first[every].T, sim.stages[every, :4].T, p, h, time[every], every_state=False)
     protocol = sim.protocol
