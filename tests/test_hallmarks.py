@@ -132,7 +132,7 @@ def test_relaxation_time_of_an_ornstein_uhlenbeck_deviation_is_one_over_k():
     assert abs(mean - 1) < 0.03, (mean, se)
 
 
-@pytest.mark.parametrize("ratio", [0.5, 0.4, 0.3])
+@pytest.mark.parametrize("ratio", [0.5, pytest.param(0.4, marks=pytest.mark.slow), 0.3])
 def test_hkb_critical_slowing_down_and_fluctuations_follow_the_linearisation(ratio):
     """Noisy HKB started 0.05 rad off anti-phase: the relaxation time is 1 / (4 b - a) (noise SD
     0.005 rad; 12 ensembles of 100 trials) and the per-cycle variance the OU window variance of
