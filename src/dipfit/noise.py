@@ -39,8 +39,9 @@ of a linear system: a mode of rate k driven by white noise has the stationary va
 Ornstein-Uhlenbeck process integrated by this integrator at the simulation's step matches its
 analytic stationary variance and autocorrelation within 2 %). The torque noise enters the
 accelerations through the inverse mass matrix, which depends on the angles only: Ito and
-Stratonovich readings agree. The saturation's clamp does not act on the noise (it is added
-after), so the scheme does not differentiate a switch of the noise.
+Stratonovich readings agree. The torque noise is added after the saturation's clamp, so no clamp
+or switch of the strategy acts on white noise; sensor noise, which the strategy does see, is
+always coloured (continuous), as the integrator needs.
 """
 
 from __future__ import annotations
