@@ -225,3 +225,37 @@ def test_body_sway_has_the_variance_of_the_linearised_loop(body, who, coloured):
     mean, se = ratio.mean(axis=0), ratio.std(axis=0, ddof=1) / math.sqrt(ratio.shape[0])
     assert np.all(se < 0.01), se
     assert np.all(np.abs(mean - 1) < 0.03), (mean, se)
+
+
+@pytest.mark.slow
+def test_sensor_noise_sway_has_the_variance_of_the_linearised_loop(body):
+    """Sensor noise only (angles 0.05 deg, velocities 0.2 deg/s, 0.05 s), the saturation off, the
+    target still: the joint angles' variances are the Lyapunov ones of the loop linearised in its
+    state and its sensed-state error, the error an Ornstein-Uhlenbeck state, within 3 %."""
+    import scipy.linalg
+
+    from dipfit.noise import noisy_loop
+
+    loop = dp.ClosedLoop(dp.DIP(body), saturation=False)
+    protocol = dp.stepped([0.2], periods=40, amplitude=1e-6)
+    tau_s = 0.05
+    noise = MotorNoise(0.0, sensor=(np.radians(0.05), np.radians(0.2)), sensor_correlation_time=tau_s)
+    det = dp.simulate(loop, protocol)
+    ens = dp.simulate_ensemble(loop, protocol, noise=noise, n=64, seed=9)
+    centre = det.protocol.offset
+    ode, _ = noisy_loop(loop, sensor=True)
+    x, w = ca.SX.sym("x", 4), ca.SX.sym("w", 6)
+    dx = ode(x, ca.DM([centre, 0, 0, centre]), loop.parameter_vector(), w)
+    at = (np.r_[loop.equilibrium(centre), 0, 0], np.zeros(6))
+    a = np.array(ca.Function("a", [x, w], [ca.jacobian(dx, x)])(*at))
+    g = np.array(ca.Function("g", [x, w], [ca.jacobian(dx, w)])(*at))[:, 2:]  # the four sensed errors
+    angle, velocity = noise.sensor
+    density = np.diag((np.array([angle, angle, velocity, velocity]) * math.sqrt(2 * tau_s)) ** 2)
+    big_a = np.block([[a, g], [np.zeros((4, 4)), -np.eye(4) / tau_s]])
+    big_b = np.vstack([np.zeros((4, 4)), np.eye(4) / tau_s])
+    p = scipy.linalg.solve_continuous_lyapunov(big_a, -big_b @ density @ big_b.T)
+    deviation = (ens.q - det.q[None])[:, 500:]
+    ratio = np.mean(deviation**2, axis=1) / np.diag(p)[:2]
+    mean, se = ratio.mean(axis=0), ratio.std(axis=0, ddof=1) / math.sqrt(ratio.shape[0])
+    assert np.all(se < 0.01), se
+    assert np.all(np.abs(mean - 1) < 0.03), (mean, se)
