@@ -33,6 +33,7 @@ _NAMES = {
     "CubicPassive": "dipfit.controller",
     "stepped": "dipfit.protocols", "chirp": "dipfit.protocols",
     "simulate": "dipfit.simulation", "Simulation": "dipfit.simulation", "SimulationResult": "dipfit.simulation",
+    "simulate_ensemble": "dipfit.ensemble", "Ensemble": "dipfit.ensemble", "MotorNoise": "dipfit.noise",
     "analyze": "dipfit.analysis", "Analysis": "dipfit.analysis",
     "fit": "dipfit.fitting", "FitOptions": "dipfit.fitting", "FitResult": "dipfit.fitting",
     "GainTable": "dipfit.fitting", "Bounds": "dipfit.fitting", "Status": "dipfit.fitting", "Flag": "dipfit.fitting",
