@@ -83,6 +83,38 @@ int dipfit_rollout(const casadi_real* x0, const casadi_real* stages, const casad
 }
 """
 
+#: The same loop for a step whose state carries more than the run keeps (a delayed step's
+#: history buffer): the first KEEP rows of each state are written out, the whole state is
+#: carried from sample to sample in two work arrays.
+_ROLLOUT_KEEP_C = r"""
+#include <string.h>
+int dipfit_rollout(const casadi_real* x0, const casadi_real* stages, const casadi_real* p,
+                   casadi_real* states, casadi_real* outputs, long long n) {
+  casadi_int sz_arg, sz_res, sz_iw, sz_w;
+  NAME_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
+  const casadi_real* arg[sz_arg > 3 ? sz_arg : 3];
+  casadi_real* res[sz_res > 2 ? sz_res : 2];
+  casadi_int iw[sz_iw > 0 ? sz_iw : 1];
+  casadi_real w[sz_w > 0 ? sz_w : 1];
+  const casadi_int nx = NAME_sparsity_out(0)[0];
+  const casadi_int nr = NAME_sparsity_in(1)[0];
+  const casadi_int ny = NAME_sparsity_out(1)[0];
+  const casadi_int keep = KEEP;
+  casadi_real a[nx], b[nx];
+  casadi_real* x = a;
+  casadi_real* next = b;
+  memcpy(x, x0, nx * sizeof(casadi_real));
+  for (long long k = 0; k < n; ++k) {
+    arg[0] = x; arg[1] = stages + k * nr; arg[2] = p;
+    res[0] = next; res[1] = outputs + k * ny;
+    if (NAME(arg, res, iw, w, 0)) return 1;
+    memcpy(states + k * keep, next, keep * sizeof(casadi_real));
+    casadi_real* t = x; x = next; next = t;
+  }
+  return 0;
+}
+"""
+
 
 def cache_dir() -> Path:
     """The folder of the compiled libraries: ``$DIPFIT_CACHE_DIR``, else the user cache folder of
@@ -371,14 +403,23 @@ def compiled(fun: ca.Function) -> ca.Function:
     return compiled_all([fun], fun.name())[0]
 
 
-def rollout(step: ca.Function) -> Callable[[np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
+def rollout(step: ca.Function, *, keep: int | None = None
+            ) -> Callable[[np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
     """A function ``run(x0, stages, p) -> (states, outputs)`` applying ``step`` sample after sample.
 
     ``step(x, r_k, p) -> (x_next, y_k)`` with dense column inputs; ``stages`` has one row per
     sample (N, n_r); ``states`` (N, n_x) are the states after each sample and ``outputs`` (N, n_y)
     the step's second output at each sample. Compiled as one C loop where a compiler exists.
+    ``keep``: only the first ``keep`` rows of each state are returned (N, keep), the whole state
+    still carried from sample to sample (a delayed step's history buffer); None keeps all.
     """
     nx, ny = step.size1_out(0), step.size1_out(1)
+    source = _ROLLOUT_C
+    if keep is not None:
+        if not 0 < keep <= nx:
+            raise ValueError(f"keep = {keep}: must lie in 1..{nx}")
+        source = _ROLLOUT_KEEP_C.replace("KEEP", str(int(keep)))
+    kept = nx if keep is None else int(keep)
     pointer = ctypes.POINTER(ctypes.c_double)
 
     def open_rollout(library: Path):
@@ -387,7 +428,7 @@ def rollout(step: ca.Function) -> Callable[[np.ndarray, np.ndarray, np.ndarray],
         native.dipfit_rollout.restype = ctypes.c_int
         return native
 
-    native = _load([step], step.name(), _ROLLOUT_C, ("-O2",), open_rollout)
+    native = _load([step], step.name(), source, ("-O2",), open_rollout)
     if native is None:
         _no_compiler_warning()
         cache: dict[int, ca.Function] = {}
@@ -397,7 +438,7 @@ def rollout(step: ca.Function) -> Callable[[np.ndarray, np.ndarray, np.ndarray],
             if n not in cache:
                 cache[n] = step.mapaccum(n)
             states, outputs = cache[n](x0, stages.T, p)
-            return np.array(states).T, np.array(outputs).T
+            return np.array(states).T[:, :kept], np.array(outputs).T
 
         return run_in_vm
 
@@ -406,7 +447,7 @@ def rollout(step: ca.Function) -> Callable[[np.ndarray, np.ndarray, np.ndarray],
         stages = np.ascontiguousarray(stages, dtype=float)
         p = np.ascontiguousarray(p, dtype=float)
         n = stages.shape[0]
-        states, outputs = np.empty((n, nx)), np.empty((n, ny))
+        states, outputs = np.empty((n, kept)), np.empty((n, ny))
         status = native.dipfit_rollout(*(a.ctypes.data_as(pointer) for a in (x0, stages, p, states, outputs)), n)
         if status:
             raise RuntimeError(f"the compiled {step.name()} failed at some sample (status {status})")

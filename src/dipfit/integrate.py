@@ -5,7 +5,10 @@
   (dipfit.fitting.nlp) takes once per sampling interval;
 - [`rk4_gain`][dipfit.integrate.rk4_gain]: RK4's amplification of a linear mode over one step;
 - [`stiff_mode`][dipfit.integrate.stiff_mode] ([`StiffMode`][dipfit.integrate.StiffMode]): the
-  decaying mode of a loop that a step amplifies along a run or a fit's nodes, or None.
+  decaying mode of a loop that a step amplifies along a run or a fit's nodes, or None;
+- [`DelayedSteps`][dipfit.integrate.DelayedSteps]: the same RK4 for a delayed right-hand side
+  ``dx = f(x, y, r, p)``, ``y`` the first rows of the state ``delay`` seconds ago, read from a
+  history buffer of past samples by cubic Hermite interpolation.
 
 Below both the simulation and the fit, which share the step and its check; the names are also
 reachable from ``dipfit.simulation``, where dipfit 0.2 defined them.
@@ -16,13 +19,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import lru_cache
 
+import math
+
 import casadi as ca
 import numpy as np
 
 from dipfit._compile import compiled_all, evaluate, mapped
 from dipfit.controller import ClosedLoop
 
-__all__ = ["FALL_WINDOW_S", "STIFFNESS_STRIDE_S", "StiffMode", "rk4", "rk4_gain", "stiff_mode"]
+__all__ = ["FALL_WINDOW_S", "STIFFNESS_STRIDE_S", "DelayedSteps", "StiffMode", "rk4", "rk4_gain", "stiff_mode"]
 
 
 def rk4(f: ca.Function, x, r0, r_half, r1, p, h: float) -> ca.SX:
@@ -51,6 +56,139 @@ def rk4(f: ca.Function, x, r0, r_half, r1, p, h: float) -> ca.SX:
     k3 = f(x + h / 2 * k2, r_half, p)
     k4 = f(x + h * k3, r1, p)
     return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+class DelayedSteps:
+    """RK4 for a delayed right-hand side, ``dx(t) = f(x(t), y(t - delay), r(t), p)``, one output
+    sample (``substeps`` steps of ``h``) at a time, with a history buffer of past samples.
+
+    ``y`` is the first ``n_delayed`` rows of the state. The buffer holds, for each of the last
+    ``depth`` output samples (newest first), ``y`` and its rate ``dy/dt`` (the first rows of
+    ``f`` at the sample: RK4's first stage there) on each side of the sample: the same but at
+    the run's first sample, where the rate jumps from rest (0) to the loop's, and a flag that
+    the run has begun (its last row). Each RK4 stage needs ``y`` at ``t - delay`` (t the
+    stage's time); that time lies between two buffered samples, or on one, and ``y`` there is
+    the cubic Hermite interpolant of the two samples' values and rates: exact for a
+    cubic, its error at most ``dt**4 / 384`` times the largest fourth derivative of ``y``
+    (``dt`` the sampling interval), so RK4 keeps its fourth order (tested on a delay equation
+    with a known solution). The delay is used as given, not rounded to a step: only the
+    interpolation weights depend on it. Before the run starts (``t < 0``) the buffer holds the
+    initial state at rest (rate 0): the body has been standing still.
+
+    The delay must be at least one sampling interval, so that every stage's delayed time lies
+    in samples already computed (the sample's own start for a delay of exactly one interval).
+
+    Parameters
+    ----------
+    f : casadi.Function
+        ``(x, y, r, p) -> dx``.
+    delay : float
+        The delay [s], at least ``dt``.
+    dt : float
+        The sampling interval [s]; the step is ``h = dt / substeps``.
+    substeps : int
+        RK4 steps per sample.
+
+    Raises
+    ------
+    ValueError
+        When the delay is shorter than ``dt`` or not finite.
+    """
+
+    def __init__(self, f: ca.Function, delay: float, dt: float, substeps: int) -> None:
+        if not (math.isfinite(delay) and delay >= dt * (1 - 1e-9)):
+            raise ValueError(f"delay = {delay} s: a delayed step needs at least one sampling interval ({dt} s)")
+        self.f, self.delay, self.dt, self.substeps = f, float(delay), float(dt), int(substeps)
+        self.h = dt / substeps
+        self.n_x, self.n_delayed = f.size1_in(0), f.size1_in(1)
+        #: Past samples the buffer holds: the oldest stage reads ``delay`` s back.
+        self.depth = int(math.ceil(delay / dt - 1e-9))
+        #: Rows of the buffer: ``depth`` samples of (y, dy/dt after, dy/dt before), and the flag.
+        self.n_history = 3 * self.n_delayed * self.depth + 1
+
+    def _where(self, offset: float) -> tuple[int, float]:
+        """(m, theta): ``offset`` [s] after the sample's start, less the delay, is sample m (0 the
+        current one, -1 the one before, ...) plus theta sampling intervals, 0 <= theta < 1."""
+        u = (offset - self.delay) / self.dt
+        m = math.floor(u + 1e-9)
+        theta = u - m
+        return m, (0.0 if theta < 1e-9 else theta)
+
+    def history_at(self, x0) -> np.ndarray:
+        """The buffer of a run that starts from ``x0`` after standing still: ``y0`` at every past
+        sample, at rest.
+
+        Parameters
+        ----------
+        x0 : array_like
+            The initial state, shape (n_x,).
+
+        Returns
+        -------
+        numpy.ndarray
+            Shape (n_history,).
+        """
+        y0 = np.asarray(x0, float)[: self.n_delayed]
+        return np.append(np.tile(np.concatenate([y0, np.zeros(2 * self.n_delayed)]), self.depth), 0.0)
+
+    def sample(self, x, history, stages, p) -> tuple[ca.SX, ca.SX, ca.SX]:
+        """One output sample: (state after it, buffer after it, ``y`` delayed at its start).
+
+        Parameters
+        ----------
+        x : casadi.SX
+            The state at the sample's start, (n_x, 1).
+        history : casadi.SX
+            The buffer, (n_history, 1), newest sample first.
+        stages : casadi.SX
+            The input at t, t + h/2, ..., t + dt: (n_r, 2 substeps + 1).
+        p : casadi.SX
+            The parameters.
+
+        Returns
+        -------
+        (casadi.SX, casadi.SX, casadi.SX)
+            The state after the sample, the buffer after it, and ``y(t - delay)`` at the
+            sample's start t.
+        """
+        nd, h, dt = self.n_delayed, self.h, self.dt
+        w = 3 * nd
+        # Each past sample: (y, its rate after the sample, its rate before it), newest first.
+        past = [(history[w * k: w * k + nd], history[w * k + nd: w * k + 2 * nd], history[w * k + 2 * nd: w * (k + 1)])
+                for k in range(self.depth)]
+        begun = history[self.n_history - 1]  # 0 at the run's first sample, 1 after it
+        now = {"y": x[:nd], "after": None, "before": None}
+
+        def node(m: int):
+            return (now["y"], now["after"], now["before"]) if m == 0 else past[-m - 1]
+
+        def delayed(offset: float):
+            m, theta = self._where(offset)
+            y0, v0, _ = node(m)
+            if theta == 0.0:
+                return y0
+            y1, _, v1 = node(m + 1)  # the current sample's rate is known from its first stage on
+            t2, t3 = theta * theta, theta * theta * theta
+            return ((2 * t3 - 3 * t2 + 1) * y0 + (t3 - 2 * t2 + theta) * dt * v0
+                    + (3 * t2 - 2 * t3) * y1 + (t3 - t2) * dt * v1)
+
+        xk, first = x, None
+        for i in range(self.substeps):
+            t0 = i * h
+            if i == 0:
+                first = delayed(0.0)
+                k1 = self.f(xk, first, stages[:, 0], p)
+                now["after"], now["before"] = k1[:nd], begun * k1[:nd]
+            else:
+                k1 = self.f(xk, delayed(t0), stages[:, 2 * i], p)
+            y_half = delayed(t0 + h / 2)
+            k2 = self.f(xk + h / 2 * k1, y_half, stages[:, 2 * i + 1], p)
+            k3 = self.f(xk + h / 2 * k2, y_half, stages[:, 2 * i + 1], p)
+            k4 = self.f(xk + h * k3, delayed(t0 + h), stages[:, 2 * i + 2], p)
+            xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        newest = ca.vertcat(x[:nd], now["after"], now["before"])
+        older = history[: w * (self.depth - 1)] if self.depth > 1 else ca.SX(0, 1)
+        return xk, ca.vertcat(newest, older, 1.0), first
 
 
 def rk4_gain(z: np.ndarray) -> np.ndarray:

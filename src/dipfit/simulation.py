@@ -29,8 +29,8 @@ import numpy as np
 
 from dipfit._compile import rollout
 from dipfit.controller import ClosedLoop, Gains
-from dipfit.errors import UsageError
-from dipfit.integrate import FALL_WINDOW_S, STIFFNESS_STRIDE_S, StiffMode, rk4, rk4_gain, stiff_mode
+from dipfit.errors import ControllerError, UsageError
+from dipfit.integrate import FALL_WINDOW_S, STIFFNESS_STRIDE_S, DelayedSteps, StiffMode, rk4, rk4_gain, stiff_mode
 from dipfit.protocols import Protocol
 
 if TYPE_CHECKING:
@@ -278,6 +278,23 @@ def _integrator(loop: ClosedLoop, h: float, substeps: int):
     return rollout(ca.Function("sample_step", [x, ca.vec(stages), p], [xk, outputs]))
 
 
+@lru_cache(maxsize=16)
+def _delayed_integrator(loop: ClosedLoop, dt: float, substeps: int):
+    """(``run(x0 with its history, stages, p) -> (states, outputs)``, the DelayedSteps): the
+    delayed loop's samples, its history buffer carried in the state of the compiled loop
+    (``dipfit._compile.rollout`` keeps the loop's own n_x rows)."""
+    steps = DelayedSteps(loop.delayed_ode_fn, loop.delay, dt, substeps)
+    x = ca.SX.sym("x", loop.n_states)
+    history = ca.SX.sym("history", steps.n_history)
+    p = ca.SX.sym("p", loop.n_params)
+    stages = ca.SX.sym("r", 4, 2 * substeps + 1)
+    x_next, history_next, seen = steps.sample(x, history, stages, p)
+    outputs = loop.delayed_output_vector_fn(x, seen, stages[:, 0], p)
+    step = ca.Function("delayed_sample_step", [ca.vertcat(x, history), ca.vec(stages), p],
+                       [ca.vertcat(x_next, history_next), outputs])
+    return rollout(step, keep=loop.n_states), steps
+
+
 class Simulation:
     """A prepared run: protocol resolved, stage targets sampled, integrator built.
 
@@ -304,12 +321,19 @@ class Simulation:
     substeps : int, optional
         RK4 steps per output sample, default ``SUBSTEPS`` (3).
 
+    A loop with a ``delay`` is integrated with a history buffer
+    ([`DelayedSteps`][dipfit.integrate.DelayedSteps]: the delayed state interpolated between
+    past samples, the body standing still before the run); with no delay the integration is the
+    plain RK4 above.
+
     Raises
     ------
     ValueError
         If ``sample_rate`` is not positive or ``substeps`` is not a positive whole number.
     ProtocolError
         If a step of the protocol is shorter than the sampling interval.
+    ControllerError
+        If the loop's delay is shorter than one sampling interval (but not 0).
     """
 
     def __init__(
@@ -344,7 +368,16 @@ class Simulation:
         rows = np.stack([*targets, np.full(t_stage.shape, self.protocol.offset)], axis=1)
         self.stages = rows.reshape(n, -1)
         self.substeps = int(substeps)
-        self.integrator = _integrator(loop, h, int(substeps))
+        #: The delayed steps (their history buffer) of a loop with a delay, else None.
+        self.delayed = None
+        if loop.delay > 0:
+            if loop.delay < dt * (1 - 1e-9):
+                raise ControllerError(f"delay = {1e3 * loop.delay:.4g} ms is shorter than the sampling interval "
+                                      f"({1e3 * dt:.4g} ms at {sample_rate:g} Hz): give a delay of 0 or at least one "
+                                      f"interval, or a sample_rate of at least {1 / loop.delay:.4g} Hz")
+            self.integrator, self.delayed = _delayed_integrator(loop, dt, int(substeps))
+        else:
+            self.integrator = _integrator(loop, h, int(substeps))
 
     def initial_state(self, gains: Gains | None = None) -> np.ndarray:
         """The state the run starts from: ``q0`` (or the still posture), at rest.
@@ -384,7 +417,11 @@ class Simulation:
         """
         p = self.loop.parameter_vector(self.gains) if p is None else self.loop.complete(p)
         x0 = self.initial_state(Gains.from_vector(p[:8])) if x0 is None else x0
-        states, samples = self.integrator(x0, self.stages, p)
+        if self.delayed is None:
+            states, samples = self.integrator(x0, self.stages, p)
+        else:  # the body stood still at x0 before the run: the history buffer holds it
+            start = np.concatenate([np.asarray(x0, float), self.delayed.history_at(x0)])
+            states, samples = self.integrator(start, self.stages, p)
         # Sample k is the state at time k dt: x0, then the states after samples 0 .. n-2.
         states = np.vstack([np.asarray(x0, float)[None, :], states[: self.n - 1]]).T
         return states, samples.T
@@ -416,6 +453,8 @@ class Simulation:
         every = np.arange(0, n, max(1, round(STIFFNESS_STRIDE_S / self.dt)))
         if n < self.n:  # it fell: every sample of the seconds before
             every = np.union1d(every, np.arange(max(0, n - round(FALL_WINDOW_S / self.dt)), n))
+        # With a delay, the modes checked are those of the loop without it: the step's stability
+        # for the fast modes the controller and the passive joints give.
         verdict = stiff_mode(loop, states[:, every], self.stages[every, :4].T, loop.parameter_vector(gains),
                              self.dt / self.substeps, time[every], every_state=False)
         outputs = loop.unpack_outputs(samples)

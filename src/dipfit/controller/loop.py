@@ -99,14 +99,24 @@ class ClosedLoop:
         ``"input"``: the take-over share ``z`` is read from a fifth row of ``r`` and the loop has
         the body's four states only ([`GivenShare`][dipfit.controller.strategies.GivenShare]), for
         an identification that estimates the share from the data.
+    delay : float
+        The sensorimotor delay [s], default 0. The controller (the head task's PD through the
+        Jacobian, the saturation's CoP estimate, the take-over's triggers: everything the nervous
+        system computes) acts on the body's angles and velocities of ``delay`` seconds ago, its
+        own hidden states and the target at the present; the passive joints act on the present
+        state and the body moves under the torque applied now
+        ([`delayed_ode_fn`][dipfit.controller.loop.ClosedLoop.delayed_ode_fn]). Physiological
+        loops have 0.1-0.2 s (Peterka 2002, J Neurophysiol 88:1097-1118; van der Kooij et al.
+        1999, J Neurosci Methods 89:123-135). Largest before upright is lost:
+        [`critical_delay`][dipfit.controller.loop.ClosedLoop.critical_delay]. At most 1 s.
 
     Raises
     ------
     TypeError
         When ``dip`` is not a [`DIP`][dipfit.model.DIP].
     ControllerError
-        For an unknown strategy, passive model or base of support, a bad sharpness, or gains
-        that cannot hold the body upright.
+        For an unknown strategy, passive model or base of support, a bad sharpness or delay, or
+        gains that cannot hold the body upright (checked without the delay).
 
     Examples
     --------
@@ -136,6 +146,7 @@ class ClosedLoop:
         bos: str | tuple[float, float] = "functional",
         memory: str = "state",
         passive: str | Passive = "linear",
+        delay: float = 0.0,
     ) -> None:
         if not isinstance(dip, DIP):
             raise TypeError(f"ClosedLoop needs a dipfit.DIP, got {type(dip).__name__}")
@@ -170,6 +181,8 @@ class ClosedLoop:
         #: take-over share when ``memory="input"``.
         self.n_inputs = 4 if memory == "state" else 5
         self.sharpness = sharpness
+        #: The sensorimotor delay [s]: the controller acts on the body's state of ``delay`` s ago.
+        self.delay = _check_delay(delay)
         self.bos_name, self.bos = _base_of_support(dip, bos)
         self.hidden_states = self.strategy.hidden_states(self)
         self.states = BODY_STATES + self.hidden_states
@@ -218,7 +231,8 @@ class ClosedLoop:
         body = self.dip.body
         return (f"ClosedLoop({body.mass:.1f} kg, {body.height:.2f} m body; strategy {self.strategy_name}; "
                 f"base of support {self.bos_name} [{self.bos[0]:.3f}, {self.bos[1]:.3f}] m; "
-                + ("" if self.passive.linear else f"passive {self.passive_name}; ") + f"{self.gains!r})")
+                + ("" if self.passive.linear else f"passive {self.passive_name}; ")
+                + (f"delay {1e3 * self.delay:.4g} ms; " if self.delay else "") + f"{self.gains!r})")
 
     # -- symbolic construction ----------------------------------------------------------
     def _build(self) -> None:
@@ -246,6 +260,161 @@ class ClosedLoop:
         self.output_vector_fn = ca.Function("output_vector", [x, r, p],
                                             [ca.vertcat(*[ca.vec(v) for v in out.values()])])
         self.output_layout = tuple((name, value.numel()) for name, value in out.items())
+
+    @cached_property
+    def _cached_delayed(self) -> tuple[ca.Function, ca.Function, ca.Function]:
+        """(delayed_ode_fn, delayed_output_vector_fn, the nominal delayed acceleration)."""
+        x = ca.SX.sym("x", self.n_states)
+        seen_state = ca.SX.sym("x_delayed", 4)
+        r = ca.SX.sym("r", self.n_inputs)
+        p = ca.SX.sym("p", self.n_params)
+        q, dq = x[0:2], x[2:4]
+        # What the nervous system computes, it computes from the body's state of `delay` ago
+        # (its own memory, the hidden states, and the target are current) ...
+        seen = LoopTerms(self, seen_state[0:2], seen_state[2:4], r, p)
+        output = self.strategy.build(seen, x[4:])
+        # ... and commands the active torque: its plan less the passive torque it expects there.
+        # The spring-dampers act on the present state, the body moves under the present torque.
+        passive_now = self.passive.torque(q, dq, seen.stiffness, seen.damping, seen.fitted)
+        active = output.tau - seen.passive
+        tau = active + passive_now
+        line = seen.line(q, dq, tau[1])
+        ddq = line.a0 + line.a1 * tau[0]
+        dx = ca.vertcat(dq, ddq, *output.rates)
+        ode = ca.Function("closed_loop_delayed", [x, seen_state, r, p], [dx], ["x", "x_delayed", "r", "p"], ["dx"])
+        out = {"tau": tau, "cop": line.cop(tau[0]), "head": self.dip.head_position_fn(q),
+               "tau_nominal": seen.tau0 - seen.passive + passive_now, **(output.signals or {})}
+        layout = tuple((name, value.numel()) for name, value in out.items())
+        if layout != self.output_layout:  # pragma: no cover - the strategies give the same signals
+            raise ControllerError(f"the delayed loop's outputs {layout} differ from the loop's {self.output_layout}")
+        outputs = ca.Function("output_vector_delayed", [x, seen_state, r, p],
+                              [ca.vertcat(*[ca.vec(v) for v in out.values()])])
+        nominal_tau = seen.tau0 - seen.passive + passive_now
+        nominal = ca.Function("nominal_acceleration_delayed", [x[0:4], seen_state, r[0:4], p],
+                              [self.dip.forward_dynamics_fn(q, dq, nominal_tau)])
+        return ode, outputs, nominal
+
+    @property
+    def delayed_ode_fn(self) -> ca.Function:
+        """``dx = f(x, x_delayed, r, p)``: the loop with its controller fed ``x_delayed``.
+
+        ``x_delayed`` is the body's state (theta_ankle, theta_hip, omega_ankle, omega_hip) of
+        ``delay`` seconds ago [rad, rad/s]. The strategy (with its saturation, built from the
+        delayed state: the CoP it predicts is the nervous system's estimate) plans a torque
+        ``tau_c``; the torque applied is ``tau_c - tau_p(x_delayed) + tau_p(x)``: the active
+        part of the plan, plus the passive joints' torque at the present state. With
+        ``x_delayed = x[:4]`` it is ``ode_fn``. A loop of any ``delay`` has it; a simulation
+        uses it when ``delay > 0``.
+        """
+        return self._cached_delayed[0]
+
+    @property
+    def delayed_output_vector_fn(self) -> ca.Function:
+        """``output_vector_fn`` of the delayed loop, ``(x, x_delayed, r, p) -> y`` (the same
+        ``output_layout``; the torques are those applied, the CoP the one the ground gives)."""
+        return self._cached_delayed[1]
+
+    def delay_crossings(self, gains: Gains | None = None, *, max_frequency: float = 50.0) -> list[tuple[float, float]]:
+        """Where the nominal loop linearised about upright, with a delay, has a root on the
+        imaginary axis: the (delay [s], frequency [Hz]) pairs, smallest delay first.
+
+        The linearised loop is ``dx = A0 x + A1 x(t - tau)`` (``A0`` the derivative of
+        [`delayed_ode_fn`][dipfit.controller.loop.ClosedLoop.delayed_ode_fn]'s nominal loop by the
+        present state, ``A1`` by the delayed one, at the still posture of
+        [`upright_growth_rate`][dipfit.controller.loop.ClosedLoop.upright_growth_rate]). With
+        ``x = (q, dq)`` and the lower blocks ``A0 = [Aq Ad]``, ``A1 = [Bq Bd]``, a root
+        ``s = i w`` satisfies ``det(C(w) - mu E(w)) = 0``, ``C = -w^2 I - i w Ad - Aq``,
+        ``E = i w Bd + Bq``, ``mu = exp(-i w tau)``: the two eigenvalues ``mu`` of ``E^-1 C`` are
+        followed over ``w``, and each ``w`` where one has ``|mu| = 1`` (bracketed on a grid of
+        4000 frequencies, then Brent's method) gives the delays ``tau = -arg(mu) / w`` modulo
+        ``2 pi / w``, the smallest positive one listed.
+
+        Parameters
+        ----------
+        gains : Gains, optional
+            Default the loop's.
+        max_frequency : float
+            Highest frequency searched [Hz], default 50 Hz.
+
+        Returns
+        -------
+        list of (float, float)
+            (delay [s], frequency [Hz]) of each crossing; empty when no delay destabilises the
+            linearised loop below ``max_frequency``.
+        """
+        from scipy.optimize import brentq
+
+        lower = self._delay_linearisation(gains)
+        if lower is None:
+            return []
+        aq, ad, bq, bd = lower
+
+        def mus(w: float) -> np.ndarray:
+            # det(C - mu E) = det C - mu (c11 e22 + c22 e11 - c12 e21 - c21 e12) + mu^2 det E; the
+            # delayed PD acts through J+ J, of rank one, so det E vanishes and one mu is infinite.
+            c = -(w**2) * np.eye(2) - 1j * w * ad - aq
+            e = 1j * w * bd + bq
+            cross = c[0, 0] * e[1, 1] + c[1, 1] * e[0, 0] - c[0, 1] * e[1, 0] - c[1, 0] * e[0, 1]
+            det_c, det_e = np.linalg.det(c), np.linalg.det(e)
+            if abs(det_e) <= 1e-10 * np.abs(e).max() ** 2:
+                return np.array([det_c / cross, np.inf])
+            return np.roots([det_e, -cross, det_c])
+
+        def gap(w: float, which: int) -> float:
+            return float(np.sort(np.abs(mus(w)))[which] - 1.0)
+
+        grid = np.geomspace(1e-3, 2 * np.pi * max_frequency, 4000)
+        crossings = []
+        for which in (0, 1):
+            values = np.array([gap(w, which) for w in grid])
+            for k in np.flatnonzero(np.sign(values[:-1]) * np.sign(values[1:]) < 0):
+                w = brentq(gap, grid[k], grid[k + 1], args=(which,), xtol=1e-14, rtol=1e-13)
+                mu = mus(w)
+                mu = mu[np.argmin(np.abs(np.abs(mu) - 1))]
+                crossings.append((float(np.mod(-np.angle(mu), 2 * np.pi) / w), float(w / (2 * np.pi))))
+        return sorted(crossings)
+
+    def critical_delay(self, gains: Gains | None = None) -> float:
+        """The largest delay [s] the loop holds upright with: the smallest at which a root of the
+        linearised delayed loop reaches the imaginary axis
+        ([`delay_crossings`][dipfit.controller.loop.ClosedLoop.delay_crossings]).
+
+        The loop with no delay is stable (the constructor checks it), roots move continuously
+        with the delay and can enter the right half-plane only through the imaginary axis (not
+        at s = 0: the static stiffness does not depend on the delay), so the first crossing is
+        the critical delay. Beyond it a small sway grows at the crossing's frequency; the
+        nonlinear loop (saturation, take-over) acts only once the sway has grown (tested
+        against simulations just below and above it).
+
+        Parameters
+        ----------
+        gains : Gains, optional
+            Default the loop's.
+
+        Returns
+        -------
+        float
+            The critical delay [s]; ``inf`` when no delay below 50 Hz destabilises the loop.
+        """
+        crossings = self.delay_crossings(gains)
+        return crossings[0][0] if crossings else float("inf")
+
+    def _delay_linearisation(self, gains: Gains | None):
+        """(Aq, Ad, Bq, Bd): d ddq / d (q, dq) of the present and the delayed state at the still
+        posture of ``upright_growth_rate``; None when there is none."""
+        p = self.parameter_vector(gains)
+        head = float(self.dip.head_position(np.zeros(2)))
+        at = np.zeros(4)
+        if not self.passive.linear:
+            try:
+                at[:2] = self.equilibrium(head, gains)
+            except ControllerError:
+                return None
+        now, seen = ca.SX.sym("x", 4), ca.SX.sym("y", 4)
+        acc = self._cached_delayed[2](now, seen, ca.DM([head, 0.0, 0.0, head]), p)
+        jac = ca.Function("j", [now, seen], [ca.jacobian(acc, now), ca.jacobian(acc, seen)])
+        a0, a1 = (np.array(v) for v in jac(at, at))
+        return a0[:, :2], a0[:, 2:], a1[:, :2], a1[:, 2:]
 
     # -- numeric helpers ----------------------------------------------------------------
     @cached_property
@@ -517,8 +686,8 @@ class ClosedLoop:
         ----------
         **changes
             Keyword options of [`ClosedLoop`][dipfit.controller.loop.ClosedLoop] (``gains``,
-            ``saturation``, ``strategy``, ``sharpness``, ``bos``, ``memory``, ``passive``); the others keep
-            this loop's values.
+            ``saturation``, ``strategy``, ``sharpness``, ``bos``, ``memory``, ``passive``, ``delay``);
+            the others keep this loop's values.
 
         Returns
         -------
@@ -535,7 +704,7 @@ class ClosedLoop:
         """
         options = {"gains": self.gains, "saturation": self.saturation, "strategy": self._requested_strategy,
                    "sharpness": self.sharpness, "bos": self.bos if self.bos_name == "explicit" else self.bos_name,
-                   "memory": self.memory, "passive": self.passive, **changes}
+                   "memory": self.memory, "passive": self.passive, "delay": self.delay, **changes}
         return ClosedLoop(self.dip, **options)
 
 
@@ -551,13 +720,13 @@ class ClosedLoop:
             of [`ClosedLoop`][dipfit.controller.loop.ClosedLoop]: ``"saturation"``,
             ``"strategy"`` and ``"passive"`` (the strategy and passive objects, frozen and
             picklable), ``"sharpness"`` [1/(N m)] or None, ``"bos"`` (its name, or (heel, toe)
-            [m from the ankle]) and ``"memory"``.
+            [m from the ankle]), ``"memory"`` and ``"delay"`` [s].
         """
         return {"body": self.dip.body.to_dict(), "gravity": self.dip.gravity,
                 "gains": self.gains.to_vector().tolist(), "saturation": self.saturation,
                 "strategy": self._requested_strategy, "sharpness": self.sharpness,
                 "bos": self.bos if self.bos_name == "explicit" else self.bos_name, "memory": self.memory,
-                "passive": self.passive}
+                "passive": self.passive, "delay": self.delay}
 
     @classmethod
     def from_dict(cls, data: dict) -> ClosedLoop:
@@ -566,7 +735,7 @@ class ClosedLoop:
         Parameters
         ----------
         data : dict
-            A loop's ``to_dict()``.
+            A loop's ``to_dict()`` (one without ``"delay"``, from an older dipfit, has none).
 
         Returns
         -------
@@ -584,7 +753,25 @@ class ClosedLoop:
         """
         dip = DIP(Body.from_dict(data["body"]), gravity=data["gravity"])
         return cls(dip, Gains.from_vector(data["gains"]), saturation=data["saturation"], strategy=data["strategy"],
-                   sharpness=data["sharpness"], bos=data["bos"], memory=data["memory"], passive=data["passive"])
+                   sharpness=data["sharpness"], bos=data["bos"], memory=data["memory"], passive=data["passive"],
+                   delay=data.get("delay", 0.0))
+
+
+#: The longest delay a loop takes [s]: physiological loops have 0.1-0.2 s (Peterka 2002); beyond
+#: a second no posture is held, and the history buffer grows with it.
+MAX_DELAY = 1.0
+
+
+def _check_delay(delay) -> float:
+    """The delay [s] as a float, refused in one line when it is not a number in [0, MAX_DELAY]."""
+    try:
+        value = float(delay)
+    except (TypeError, ValueError):
+        raise ControllerError(f"delay = {delay!r}: give the sensorimotor delay in seconds (0.12 for 120 ms)") from None
+    if not (np.isfinite(value) and 0 <= value <= MAX_DELAY):
+        hint = " (in seconds: 120 ms is 0.12)" if value > MAX_DELAY else ""
+        raise ControllerError(f"delay = {delay} s: must lie between 0 and {MAX_DELAY:g} s{hint}")
+    return value
 
 
 def _base_of_support(dip: DIP, bos) -> tuple[str, tuple[float, float]]:
