@@ -15,7 +15,8 @@ PASSIVE_MODELS = ("linear", "riener-edrich", "cubic")
 #: The bases of support ClosedLoop(bos=...) knows by name.
 BOS_NAMES = ("functional", "foot")
 #: The studies ``dipfit study NAME`` runs (dipfit.studies.STUDIES).
-STUDY_NAMES = ("bodies", "sensitivity", "identifiability", "hysteresis", "saturation", "cohort", "coupling")
+STUDY_NAMES = ("bodies", "sensitivity", "identifiability", "hysteresis", "saturation", "cohort", "coupling", "delay",
+               "energetics")
 #: The most space-filling starts a fit tries for a step (FitOptions.starts, ``dipfit fit
 #: --starts``): each is a solve of its own, so 64 already takes minutes a step, and an unbounded
 #: count only fills memory with starts that are never reached.

@@ -307,17 +307,18 @@ def _study_command(args: argparse.Namespace) -> int:
     else:
         if args.trials:
             raise CommandError("--trials applies to the cohort study only")
-        if args.scheduler and args.name != "coupling":
-            raise CommandError("--scheduler applies to the cohort and coupling studies only")
+        if args.scheduler and args.name not in ("coupling", "delay", "energetics"):
+            raise CommandError("--scheduler applies to the cohort, coupling, delay and energetics studies only")
         if args.scheduler is not None:
             from dipfit.parallel import check_scheduler_address
 
             check_scheduler_address(args.scheduler)  # before anything is made
-        options = {"jobs": args.jobs} if args.name in ("sensitivity", "bodies", "coupling") else {}
-        if args.name == "coupling":
+        options = ({"jobs": args.jobs} if args.name in ("sensitivity", "bodies", "coupling", "delay", "energetics")
+                   else {})
+        if args.name in ("coupling", "delay", "energetics"):
             options["scheduler"] = args.scheduler
         if args.jobs != 1 and not options:
-            raise CommandError("--jobs applies to the bodies, sensitivity, cohort and coupling studies")
+            raise CommandError("--jobs applies to the bodies, sensitivity, cohort, coupling, delay and energetics studies")
         with output_folder(args.out) as staging:
             with _progress(args.name) as progress:
                 table = STUDIES[args.name](staging, quick=args.quick, progress=progress, **options)
@@ -526,16 +527,17 @@ def build_parser() -> argparse.ArgumentParser:
     analyze.set_defaults(run=_analyze_command)
 
     study = commands.add_parser(
-        "study", help="run a study: bodies, sensitivity, identifiability, hysteresis, saturation, cohort or coupling",
+        "study", help="run a study: bodies, sensitivity, identifiability, hysteresis, saturation, cohort, coupling, "
+                      "delay or energetics",
         description="Studies of the closed loop (docs: dipfit.studies); tidy CSV and figures into --out.")
     study.add_argument("name", choices=list(STUDY_NAMES))
     study.add_argument("--quick", action="store_true", help="a small grid, in seconds")
     study.add_argument("--trials", metavar="DIR", help="cohort: a folder of trials (default: a synthetic cohort)")
     study.add_argument("--jobs", type=_jobs, default=1, metavar="N",
-                       help="bodies, sensitivity, cohort and coupling: parallel workers (joblib)")
+                       help="bodies, sensitivity, cohort, coupling, delay and energetics: parallel workers (joblib)")
     study.add_argument("--scheduler", metavar="ADDRESS",
-                       help="cohort and coupling: a Dask scheduler address, or 'local' for a LocalCluster of --jobs "
-                            "workers")
+                       help="cohort, coupling, delay and energetics: a Dask scheduler address, or 'local' for a "
+                            "LocalCluster of --jobs workers")
     study.add_argument("--out", required=True, metavar="DIR", help="output folder")
     study.set_defaults(run=_study_command)
 

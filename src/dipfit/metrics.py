@@ -9,6 +9,8 @@
   crosses 90 deg, interpolated linearly in frequency; [`moving_phase`][dipfit.metrics.moving_phase]
   gives the chirp's moving-window version.
 - [`hysteresis_width`][dipfit.metrics.hysteresis_width]: up-sweep minus down-sweep transition frequency.
+- [`joint_energetics`][dipfit.metrics.joint_energetics]: a joint's mean absolute mechanical power,
+  integrated squared torque and a metabolic proxy (Margaria's efficiencies) over a window.
 - [`sway_measures`][dipfit.metrics.sway_measures]: sway measures of a centre-of-pressure signal,
   as the PDS authors computed them (below).
 
@@ -55,12 +57,14 @@ if TYPE_CHECKING:
     import pandas as pd
 
 __all__ = [
+    "MARGARIA_EFFICIENCIES",
     "STEP_COLUMNS",
     "VISIT_COLUMNS",
     "SwayMeasures",
     "analytic_signal",
     "butterworth",
     "hysteresis_width",
+    "joint_energetics",
     "moving_phase",
     "moving_phase_columns",
     "relative_phase",
@@ -718,3 +722,75 @@ def sway_statistics(time, cop) -> dict[str, float]:
     """
     measures = sway_measures(time, cop)
     return {old: measures[old] for old in SwayMeasures.OLD_KEYS}
+
+
+#: Muscle efficiencies of positive and negative mechanical work (Margaria 1968, "Positive and
+#: negative work performances and their efficiencies in human locomotion", Int Z Angew Physiol
+#: 25:339-351): 0.25 for shortening, -1.20 for lengthening contractions.
+MARGARIA_EFFICIENCIES = (0.25, -1.20)
+
+
+def joint_energetics(time, omega, tau, *, efficiencies: tuple[float, float] = MARGARIA_EFFICIENCIES) -> dict:
+    """Mechanical and metabolic cost of one joint over a window (a step's steady periods).
+
+    With the joint power ``P = tau * omega``, over the window's duration ``T``:
+
+    - ``mean_abs_power_w``: ``(1/T) integral |P| dt`` [W];
+    - ``positive_work_j``, ``negative_work_j``: ``integral max(P, 0) dt`` and ``integral
+      min(P, 0) dt`` [J];
+    - ``torque_squared_n2m2s``: ``integral tau^2 dt`` [N^2 m^2 s], and ``mean_squared_torque_n2m2``
+      its mean over the window [N^2 m^2] (the effort criterion of Crowninshield & Brand 1981,
+      J Biomech 14:793, on the joint torque);
+    - ``metabolic_power_w``: ``(W+ / e+ + W- / e-) / T`` [W], the mechanical work charged at the
+      efficiencies of positive and negative work (``e+ = 0.25``, ``e- = -1.20``, Margaria 1968).
+
+    The torque is the net joint torque (as inverse dynamics gives it from a lab's recording); the
+    passive joints' share is in it, so the proxy charges elastic work too: an upper bound of the
+    active cost. Integrals by the trapezoidal rule.
+
+    Parameters
+    ----------
+    time : array_like, shape (n,)
+        Sample times [s], increasing.
+    omega : array_like, shape (n,)
+        Joint angular velocity [rad/s].
+    tau : array_like, shape (n,)
+        Joint torque [N m].
+    efficiencies : (float, float)
+        Efficiencies of positive (> 0) and negative (< 0) work.
+
+    Returns
+    -------
+    dict of str to float
+        The keys above and ``duration_s``.
+
+    Raises
+    ------
+    DataError
+        For arrays of different lengths, fewer than two samples, values that are not finite,
+        times that do not increase, or efficiencies of the wrong signs.
+    """
+    time, omega, tau = (np.asarray(a, dtype=float).ravel() for a in (time, omega, tau))
+    if not (time.size == omega.size == tau.size):
+        raise DataError(f"joint_energetics: time, omega and tau have {time.size}, {omega.size} and {tau.size} "
+                        "samples; give one value of each per sample")
+    if time.size < 2:
+        raise DataError(f"joint_energetics: {time.size} sample(s); a window needs at least two")
+    if not (np.all(np.isfinite(time)) and np.all(np.isfinite(omega)) and np.all(np.isfinite(tau))):
+        raise DataError("joint_energetics: time, omega or tau has NaN or infinite values; cut the window "
+                        "to the finite samples (a simulation that fell ends at the fall)")
+    if np.any(np.diff(time) <= 0):
+        raise DataError("joint_energetics: the times do not increase; give the samples in time order")
+    positive, negative = efficiencies
+    if not (positive > 0 and negative < 0):
+        raise DataError(f"efficiencies = {efficiencies}: give (positive work's > 0, negative work's < 0), "
+                        f"as Margaria's {MARGARIA_EFFICIENCIES}")
+    power = tau * omega
+    duration = float(time[-1] - time[0])
+    w_pos = float(np.trapezoid(np.maximum(power, 0.0), time))
+    w_neg = float(np.trapezoid(np.minimum(power, 0.0), time))
+    squared = float(np.trapezoid(tau**2, time))
+    return {"duration_s": duration, "mean_abs_power_w": float(np.trapezoid(np.abs(power), time)) / duration,
+            "positive_work_j": w_pos, "negative_work_j": w_neg, "torque_squared_n2m2s": squared,
+            "mean_squared_torque_n2m2": squared / duration,
+            "metabolic_power_w": (w_pos / positive + w_neg / negative) / duration}

@@ -125,9 +125,13 @@ def fit_records(loop: ClosedLoop, records: list[Record], *, schedule: ShareSched
     Raises
     ------
     FitError
-        If a name in ``shared`` is not a parameter, or the records are sampled at different
-        rates.
+        If a name in ``shared`` is not a parameter, the records are sampled at different
+        rates, or the loop has a sensorimotor delay (the fit's shooting nodes carry no history).
     """
+    if loop.delay:
+        raise FitError(f"the loop has a delay of {1e3 * loop.delay:.4g} ms: the fit identifies the loop without "
+                       "delay (its multiple shooting carries no history buffer); fit loop.variant(delay=0), and "
+                       "simulate the delayed loop with dp.simulate")
     options = options or FitOptions()
     body = loop.dip.body
     bounds = bounds or Bounds.physiological(body, loop.dip.gravity)

@@ -16,6 +16,10 @@ that writes a tidy CSV and figures into ``out``; ``dipfit study NAME [--quick] -
   likelihoods of the coupled pairs (kp/stiffness, kd/damping at the ankle), on a twin or a trial.
 - ``cohort``: fit a folder of trials in parallel (joblib or Dask), resumable, with the gains'
   mean and SD across subjects per step.
+- ``delay``: every claim of the paper at sensorimotor delays of 0-150 ms, the critical delay of
+  the upright loop and the largest delay the stepped protocol survives, per body.
+- ``energetics``: the mechanical power, squared torque and a metabolic proxy of each mode held
+  inside the bistable band (in-phase and anti-phase at the same frequency), per body.
 - ``coupling``: the paper's linear fits of twins with nonlinear passive joints (how the fitted
   stiffness and damping drift and couple with kp and kd), and the model selection between the
   linear model per step and the nonlinear ones shared by all steps (joblib or Dask).
@@ -27,6 +31,8 @@ the gains change, so a point costs the integration alone (about 0.15 s for 436 s
 from dipfit.studies.bodies import study_bodies
 from dipfit.studies.cohort import fit_subject, make_synthetic_cohort, map_tasks, study_cohort
 from dipfit.studies.coupling import study_coupling
+from dipfit.studies.delay import study_delay
+from dipfit.studies.energetics import study_energetics
 from dipfit.studies.hysteresis import study_hysteresis
 from dipfit.studies.identifiability import study_identifiability
 from dipfit.studies.saturation import study_saturation
@@ -41,6 +47,8 @@ STUDIES = {
     "identifiability": study_identifiability,
     "cohort": study_cohort,
     "coupling": study_coupling,
+    "delay": study_delay,
+    "energetics": study_energetics,
 }
 
 __all__ = [
@@ -52,6 +60,8 @@ __all__ = [
     "study_bodies",
     "study_cohort",
     "study_coupling",
+    "study_delay",
+    "study_energetics",
     "study_hysteresis",
     "study_identifiability",
     "study_saturation",

@@ -110,6 +110,7 @@ def evaluate_body(
     transition_range: tuple[float, float] = (0.30, 0.60),
     strict: bool = True,
     passive="linear",
+    delay: float = 0.0,
 ) -> tuple[dict, pd.DataFrame]:
     """Run ``body`` with its default gains and check every claim of ``CLAIMS``.
 
@@ -127,6 +128,8 @@ def evaluate_body(
         Also run the strict readings (``paper-clamp``, ``paper-hip``) and record where they fall.
     passive : str or Passive
         The passive joints of every run (default ``"linear"``, the paper's).
+    delay : float
+        The sensorimotor delay of every run [s] (default 0; ``ClosedLoop(delay=...)``).
 
     Returns
     -------
@@ -135,7 +138,7 @@ def evaluate_body(
         the claim holds), and the per-step table of both stepped runs (column ``saturation``).
     """
     dip = DIP(body)
-    on = ClosedLoop(dip, strategy=strategy, bos=bos, passive=passive)
+    on = ClosedLoop(dip, strategy=strategy, bos=bos, passive=passive, delay=delay)
     off = on.variant(saturation=False)
     protocol = stepped(EXTENDED_FREQUENCIES)
     runs = {"on": simulate(on, protocol), "off": simulate(off, protocol),
@@ -183,7 +186,7 @@ def evaluate_body(
     row["all_claims"] = all(row[name] for name in CLAIMS)
     if strict:
         for name in ("paper-clamp", "paper-hip"):
-            run = simulate(ClosedLoop(dip, strategy=name, bos=bos, passive=passive), stepped())
+            run = simulate(ClosedLoop(dip, strategy=name, bos=bos, passive=passive, delay=delay), stepped())
             row[f"{name}_falls_at_hz"] = float(run.frequency[-1]) if run.fell else None
     steps = pd.concat([steps_on.assign(saturation=True), steps_off.assign(saturation=False)], ignore_index=True)
     return row, steps
