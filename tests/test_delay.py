@@ -1,6 +1,7 @@
 """The sensorimotor delay: the history buffer's integration, the delayed controller, and the
 largest delay the upright loop tolerates against an independent derivation and simulation."""
 
+import itertools
 import math
 
 import casadi as ca
@@ -39,7 +40,7 @@ def test_history_buffer_keeps_fourth_order_on_a_delay_equation():
     # halving of the sample divides the error by 16); measured 3.5e-7, 2.2e-8, 1.4e-9.
     errors = [abs(_scalar_delay_equation(1.3, 0.5, dt, 1, 3.0)) for dt in (0.1, 0.05, 0.025)]
     assert errors[0] < 1e-6
-    for coarse, fine in zip(errors, errors[1:], strict=False):
+    for coarse, fine in itertools.pairwise(errors):
         assert 12 < coarse / fine < 20
     # A delay between samples is interpolated, not rounded: still within 2e-5 at a sample of
     # 0.07 s (measured 1.1e-5; rounding 0.5 s to 0.49 s would move y(2.8) by 1e-2).
@@ -52,7 +53,7 @@ def test_delay_is_refused_when_it_cannot_be_used(dip):
     for bad in (-0.01, float("nan"), 5.0, "soon"):
         with pytest.raises(ControllerError, match="delay"):
             ClosedLoop(dip, delay=bad)
-    with pytest.raises(ControllerError, match="sampling interval.*sample_rate"):
+    with pytest.raises(ControllerError, match=r"sampling interval.*sample_rate"):
         Simulation(ClosedLoop(dip, saturation=False, delay=0.004), stepped([0.2], periods=1))
     with pytest.raises(ValueError, match="sampling interval"):
         DelayedSteps(ClosedLoop(dip).delayed_ode_fn, 0.004, 0.01, 3)
@@ -175,3 +176,54 @@ def test_simulated_sway_grows_past_the_critical_delay_and_decays_before(dip):
         # roots' -0.23 and 0.57: the other, faster decaying modes still add to the first window).
         growth = np.log(np.abs(ankle[(t > 6) & (t < 8)]).max() / np.abs(ankle[(t > 2) & (t < 4)]).max()) / 4.0
         assert growth == pytest.approx(root.real, abs=0.1)
+
+
+def test_fit_refuses_a_delayed_loop(dip):
+    from dipfit.errors import FitError
+    from dipfit.fitting.api import fit_records
+
+    with pytest.raises(FitError, match=r"delay of 100 ms.*variant\(delay=0\)"):
+        fit_records(ClosedLoop(dip, memory="input", delay=0.1), [])
+
+
+@pytest.mark.slow  # 20 s: eight stepped and chirp runs per delay, and a bisection at 1 kHz
+def test_quick_delay_study(tmp_path):
+    import subprocess
+    import sys
+
+    import pandas as pd
+
+    result = subprocess.run([sys.executable, "-m", "dipfit.cli", "study", "delay", "--quick", "--out", "out"],
+                            capture_output=True, text=True, cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    table = pd.read_csv(tmp_path / "out" / "delay.csv").set_index("delay_s")
+    limits = pd.read_csv(tmp_path / "out" / "delay_limits.csv").iloc[0]
+    assert (tmp_path / "out" / "delay.png").stat().st_size > 10_000
+    assert table.loc[0.0, "all_claims"]  # no delay: the paper's claims, as tests/test_paper_claims.py
+    # 50 ms: the in-phase steps hold, but the take-over's hip mode does not (it falls at the switch).
+    assert table.loc[0.05, "in_phase_low"] and not table.loc[0.05, "upright"]
+    assert limits.decays_below and limits.grows_above
+    assert limits.critical_delay_s == pytest.approx(0.2014, abs=5e-4)
+    assert 0 <= limits.stepped_survives_up_to_s < limits.stepped_falls_at_s <= 0.05
+
+
+def test_hip_alone_critical_delay_is_a_root_that_crosses(dip):
+    # The take-over's hip mode: the trunk on the hip's own PD, the legs held. At the critical
+    # delay s = i w solves I s^2 + d s + k + G + e^{-s tau} (kd s + kp) = 0, and the root moves
+    # from the left half-plane (0.95 tau) to the right (1.05 tau). The paper's subject: 22 ms at
+    # 11 Hz, far below the 201 ms of the whole upright loop.
+    from dipfit.studies.delay import hip_critical_delay
+
+    loop = ClosedLoop(dip)
+    tau, frequency = hip_critical_delay(loop)
+    lin, g = dip.linearization, loop.gains
+
+    def det(s, t):
+        return (lin.M0[1, 1] * s**2 + g.damping[1] * s + g.stiffness[1] + lin.G0[1, 1]
+                + np.exp(-s * t) * (g.kd[1] * s + g.kp[1]))
+
+    w = 2 * np.pi * frequency
+    assert abs(det(1j * w, tau)) < 1e-8 * abs(g.kd[1] * w)
+    below, above = _root(det, 0.95 * tau, 1j * w), _root(det, 1.05 * tau, 1j * w)
+    assert below.real < 0 < above.real
+    assert 0.015 < tau < 0.03 and 9 < frequency < 13

@@ -318,7 +318,8 @@ def _study_command(args: argparse.Namespace) -> int:
         if args.name in ("coupling", "delay", "energetics"):
             options["scheduler"] = args.scheduler
         if args.jobs != 1 and not options:
-            raise CommandError("--jobs applies to the bodies, sensitivity, cohort, coupling, delay and energetics studies")
+            raise CommandError("--jobs applies to the bodies, sensitivity, cohort, coupling, delay and energetics "
+                               "studies")
         with output_folder(args.out) as staging:
             with _progress(args.name) as progress:
                 table = STUDIES[args.name](staging, quick=args.quick, progress=progress, **options)

@@ -16,10 +16,9 @@ reachable from ``dipfit.simulation``, where dipfit 0.2 defined them.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import lru_cache
-
-import math
 
 import casadi as ca
 import numpy as np

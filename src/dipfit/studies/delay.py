@@ -4,11 +4,14 @@ Every claim of [`CLAIMS`][dipfit.studies.bodies.CLAIMS] is rechecked with the co
 body's state of 0, 50, 100 and 150 ms ago (``ClosedLoop(delay=...)``) on the paper's subject and
 two other bodies of the panel. Two limits are measured per body:
 
-- the critical delay of the upright loop ([`ClosedLoop.critical_delay`][dipfit.controller.loop.ClosedLoop.critical_delay],
-  from the linearised loop's characteristic equation), checked by simulation: a small lean
+- the critical delay of the upright loop
+  ([`ClosedLoop.critical_delay`][dipfit.controller.loop.ClosedLoop.critical_delay], from the
+  linearised loop's characteristic equation), checked by simulation: a small lean
   decays at 0.95 of it and grows at 1.05;
 - the largest delay the stepped protocol survives with the saturation and the take-over, by
-  bisection on simulations (sampled at 1 kHz so that delays of a few ms can be given).
+  bisection on simulations (sampled at 1 kHz so that delays of a few ms can be given), beside the
+  critical delay of the hip alone ([`hip_critical_delay`][dipfit.studies.delay.hip_critical_delay]),
+  which the take-over's hip mode meets.
 """
 
 from __future__ import annotations
@@ -29,10 +32,53 @@ from dipfit.protocols import stepped
 from dipfit.simulation import simulate
 from dipfit.studies.bodies import CLAIMS, PANEL, BodySpec, evaluate_body
 
-__all__ = ["DELAYS", "delay_limits", "study_delay"]
+__all__ = ["DELAYS", "delay_limits", "hip_critical_delay", "study_delay"]
 
 #: The delays the claims are rechecked at [s]: physiological loops have 0.1-0.2 s (Peterka 2002).
 DELAYS = (0.0, 0.05, 0.10, 0.15)
+
+
+def hip_critical_delay(loop: ClosedLoop) -> tuple[float, float]:
+    """(critical delay [s], frequency [Hz]) of the hip alone, the legs held, under its own gains.
+
+    Once the ankle saturates, the take-over hands the head task to the hip: the trunk then
+    follows the hip's PD about its own joint. With the legs held, about upright:
+    ``I s^2 + d s + k + G + exp(-s tau) (kd s + kp) = 0`` (I = M0[1, 1] the trunk's inertia
+    about the hip, G = G0[1, 1] its gravity stiffness, k and d the passive hip's stiffness and
+    damping, kp and kd the hip's gains on the delayed state). At ``s = i w`` the moduli balance,
+    ``|-I w^2 + i d w + k + G| = |kp + i kd w|``, which gives ``w`` (Brent's method, the
+    smallest root), and the phases give ``tau``.
+
+    Parameters
+    ----------
+    loop : ClosedLoop
+        The loop (its body and gains).
+
+    Returns
+    -------
+    (float, float)
+        The critical delay [s] and the frequency [Hz] at which the trunk starts to oscillate
+        (``inf`` and NaN when no delay destabilises it).
+    """
+    from scipy.optimize import brentq
+
+    lin, g = loop.dip.linearization, loop.gains
+    inertia, gravity = lin.M0[1, 1], lin.G0[1, 1]
+
+    def body(w):
+        return -inertia * w**2 + 1j * g.damping[1] * w + g.stiffness[1] + gravity
+
+    def gap(w):
+        return abs(body(w)) - abs(g.kp[1] + 1j * g.kd[1] * w)
+
+    grid = np.geomspace(0.01, 2 * np.pi * 200, 20000)
+    values = np.array([gap(w) for w in grid])
+    change = np.flatnonzero(np.sign(values[:-1]) != np.sign(values[1:]))
+    if not change.size:
+        return float("inf"), float("nan")
+    w = brentq(gap, grid[change[0]], grid[change[0] + 1], xtol=1e-14)
+    tau = np.mod(-np.angle(-body(w) / (g.kp[1] + 1j * g.kd[1] * w)), 2 * np.pi) / w
+    return float(tau), float(w / (2 * np.pi))
 
 
 def delay_limits(spec: BodySpec, iterations: int = 6) -> dict:
@@ -51,6 +97,8 @@ def delay_limits(spec: BodySpec, iterations: int = 6) -> dict:
     dict
         body, critical_delay_s, onset_frequency_hz, decays_below (a lean of 2 mrad at 0.95 of
         the critical delay shrinks over 8 s), grows_above (at 1.05 it grows),
+        hip_critical_delay_s and hip_onset_frequency_hz
+        ([`hip_critical_delay`][dipfit.studies.delay.hip_critical_delay]), and
         stepped_survives_up_to_s and stepped_falls_at_s (the bisection's bracket).
     """
     dip = DIP(spec.body())
@@ -64,6 +112,7 @@ def delay_limits(spec: BodySpec, iterations: int = 6) -> dict:
         run = simulate(loop.variant(saturation=False, delay=share * critical), still, q0=[0.002, 0.0])
         ankle = np.abs(run.q[:, 0])
         sway[share] = (run.fell or ankle[run.time > 6].max() > ankle[run.time < 2].max())
+    hip, hip_onset = hip_critical_delay(loop)
     low, high = 0.0, critical
     for _ in range(iterations):
         middle = 0.5 * (low + high)
@@ -71,6 +120,7 @@ def delay_limits(spec: BodySpec, iterations: int = 6) -> dict:
         low, high = (middle, high) if run.success else (low, middle)
     return {"body": spec.name, "critical_delay_s": critical, "onset_frequency_hz": onset,
             "decays_below": not sway[0.95], "grows_above": bool(sway[1.05]),
+            "hip_critical_delay_s": hip, "hip_onset_frequency_hz": hip_onset,
             "stepped_survives_up_to_s": low, "stepped_falls_at_s": high}
 
 
@@ -122,10 +172,12 @@ def study_delay(out: str | Path, *, quick: bool = False, jobs: int = 1, schedule
                  + ("all claims hold" if not failing else "fails " + ", ".join(failing)))
 
     results = run_tasks(_claims_at, tasks, jobs=jobs, scheduler=scheduler, on_result=done)
+    def limited(k, r):
+        progress(len(tasks) + k + 1, len(tasks) + len(specs), f"{r['body']}: critical delay "
+                 f"{1e3 * r['critical_delay_s']:.1f} ms, stepped survives {1e3 * r['stepped_survives_up_to_s']:.1f} ms")
+
     limits = run_tasks(delay_limits, [(spec, 3 if quick else 6) for spec in specs], jobs=jobs, scheduler=scheduler,
-                       on_result=lambda k, r: progress(len(tasks) + k + 1, len(tasks) + len(specs),
-                                                       f"{r['body']}: critical delay {1e3 * r['critical_delay_s']:.1f} ms, "
-                                                       f"stepped survives {1e3 * r['stepped_survives_up_to_s']:.1f} ms"))
+                       on_result=limited)
     table = pd.DataFrame([row for row, _ in results])
     steps = pd.concat([s for _, s in results], ignore_index=True)
     limits = pd.DataFrame(limits)

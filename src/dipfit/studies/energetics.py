@@ -196,7 +196,8 @@ def study_energetics(out: str | Path, *, quick: bool = False, jobs: int = 1, sch
     save(_figure(table, summary), out / "energetics.png")
     for row in summary.itertuples():
         progress(0, 0, f"{row.body}: both modes held at {row.both_held_hz or 'no frequency'} Hz; anti-phase over "
-                 f"in-phase: metabolic proxy {row.metabolic_anti_over_in_min:.2f}-{row.metabolic_anti_over_in_max:.2f}, "
+                 f"in-phase: metabolic proxy {row.metabolic_anti_over_in_min:.2f}-"
+                 f"{row.metabolic_anti_over_in_max:.2f}, "
                  f"squared torque {row.torque_anti_over_in_min:.2f}-{row.torque_anti_over_in_max:.2f}"
                  if row.both_held_hz else f"{row.body}: no frequency held both modes")
     return table
