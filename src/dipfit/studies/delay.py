@@ -96,7 +96,8 @@ def delay_limits(spec: BodySpec, iterations: int = 6) -> dict:
     -------
     dict
         body, critical_delay_s, onset_frequency_hz, decays_below (a lean of 2 mrad at 0.95 of
-        the critical delay shrinks over 8 s), grows_above (at 1.05 it grows),
+        the critical delay, the saturation off, sways less at 14-18 s than at 4-8 s), grows_above
+        (at 1.05 it sways more),
         hip_critical_delay_s and hip_onset_frequency_hz
         ([`hip_critical_delay`][dipfit.studies.delay.hip_critical_delay]), and
         stepped_survives_up_to_s and stepped_falls_at_s (the bisection's bracket).
@@ -106,12 +107,13 @@ def delay_limits(spec: BodySpec, iterations: int = 6) -> dict:
     crossings = loop.delay_crossings()
     critical, onset = crossings[0] if crossings else (float("inf"), float("nan"))
     head = float(dip.head_position(np.zeros(2)))
-    still = stepped([0.1], periods=1, amplitude=1e-9, offset=head)
+    still = stepped([0.05], periods=1, amplitude=1e-9, offset=head)  # 20 s of a target standing still
     sway = {}
     for share in (0.95, 1.05):
         run = simulate(loop.variant(saturation=False, delay=share * critical), still, q0=[0.002, 0.0])
-        ankle = np.abs(run.q[:, 0])
-        sway[share] = (run.fell or ankle[run.time > 6].max() > ankle[run.time < 2].max())
+        ankle, t = np.abs(run.q[:, 0]), run.time
+        # The envelope from 4-8 s (the lean's faster modes gone) to 14-18 s.
+        sway[share] = run.fell or ankle[(t >= 14) & (t < 18)].max() > ankle[(t >= 4) & (t < 8)].max()
     hip, hip_onset = hip_critical_delay(loop)
     low, high = 0.0, critical
     for _ in range(iterations):
@@ -221,5 +223,5 @@ def _figure(table: pd.DataFrame, steps: pd.DataFrame, limits: pd.DataFrame):
         labels.append(f"{b}, {1e3 * d:g} ms" + (f" (critical {1e3 * limit.critical_delay_s:.0f}, stepped "
                                                  f"{1e3 * limit.stepped_survives_up_to_s:.0f} ms)" if d == 0 else ""))
     ax.set_yticks(range(len(rows)), labels, fontsize=7)
-    ax.set_title("(b) claims held (green) and failed (red) by body and delay", loc="left")
+    ax.set_title("(b) claims: held (green), failed (red)", loc="left")
     return fig
