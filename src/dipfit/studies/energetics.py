@@ -49,8 +49,21 @@ SWEEP = tuple(np.round(np.arange(0.10, 0.651, 0.05), 2))
 
 
 def sweep_to(frequency: float, direction: str) -> tuple[float, ...]:
-    """The steps [Hz] of a sweep that arrives at ``frequency``: the ``SWEEP`` steps below it
-    (``"up"``) or above it (``"down"``), in the order run, then ``frequency``."""
+    """The steps [Hz] of a sweep that arrives at ``frequency``.
+
+    Parameters
+    ----------
+    frequency : float
+        The frequency arrived at [Hz].
+    direction : str
+        ``"up"``: the ``SWEEP`` steps below it, increasing; ``"down"``: those above it,
+        decreasing.
+
+    Returns
+    -------
+    tuple of float
+        The steps in the order run, ``frequency`` last.
+    """
     if direction == "up":
         before = [f for f in SWEEP if f < frequency - 1e-9]
     else:
