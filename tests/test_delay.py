@@ -227,3 +227,31 @@ def test_hip_alone_critical_delay_is_a_root_that_crosses(dip):
     below, above = _root(det, 0.95 * tau, 1j * w), _root(det, 1.05 * tau, 1j * w)
     assert below.real < 0 < above.real
     assert 0.015 < tau < 0.03 and 9 < frequency < 13
+
+
+def test_delayed_run_is_the_same_without_a_compiler(dip, monkeypatch):
+    # The history buffer rides in the state of CasADi's mapaccum where no C compiler exists; the
+    # run keeps the loop's own rows there too.
+    protocol = stepped([0.5], periods=1)
+    compiled = simulate(ClosedLoop(dip, delay=0.03), protocol)
+    monkeypatch.setenv("DIPFIT_NO_COMPILE", "1")
+    virtual = simulate(ClosedLoop(dip, delay=0.03), protocol)
+    assert virtual.q.shape == compiled.q.shape
+    assert np.abs(virtual.q - compiled.q).max() < 1e-12 and np.abs(virtual.tau - compiled.tau).max() < 1e-9
+
+
+@pytest.mark.slow  # three loops compiled at three sampling rates: 15 s on a cold cache
+def test_delayed_loop_converges_at_fourth_order_across_a_frequency_change(dip):
+    # The target's velocity jumps at a step's start (moved to a sample): the history keeps the
+    # rate on each side of it, so RK4 with the interpolated history keeps its order there too.
+    # Measured against a 2 kHz run: 2.2e-8 rad at 100 Hz, 1.4e-9 at 200 Hz (the largest just
+    # after the change's delayed echo, t = 20.7 s); one rate per sample instead gives 4e-5 rad.
+    loop = ClosedLoop(dip, saturation=False, delay=0.1)
+    protocol = stepped([0.2, 0.6], periods=4)
+    reference = Simulation(loop, protocol, sample_rate=2000.0, substeps=1).integrate()[0]
+    errors = []
+    for rate in (100, 200):
+        run = Simulation(loop, protocol, sample_rate=float(rate)).integrate()[0]
+        ref = reference[:2, :: 2000 // rate][:, : run.shape[1]]
+        errors.append(np.abs(run[:2, : ref.shape[1]] - ref).max())
+    assert errors[0] < 1e-7 and 10 < errors[0] / errors[1] < 25

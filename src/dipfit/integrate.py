@@ -63,9 +63,12 @@ class DelayedSteps:
 
     ``y`` is the first ``n_delayed`` rows of the state. The buffer holds, for each of the last
     ``depth`` output samples (newest first), ``y`` and its rate ``dy/dt`` (the first rows of
-    ``f`` at the sample: RK4's first stage there) on each side of the sample: the same but at
-    the run's first sample, where the rate jumps from rest (0) to the loop's, and a flag that
-    the run has begun (its last row). Each RK4 stage needs ``y`` at ``t - delay`` (t the
+    ``f``) on each side of the sample: after it, RK4's first stage of the sample; before it,
+    ``f`` at the sample's state with the previous sample's input, evaluated at the end of the
+    previous sample (its last rows: the rate before the sample to come). The two differ where
+    the rate jumps at a sample: at the run's start, from rest (0) to the loop's, and at a
+    frequency change of a stepped protocol, where the target's velocity jumps (moved to a
+    sample, so that no interval straddles it). Each RK4 stage needs ``y`` at ``t - delay`` (t the
     stage's time); that time lies between two buffered samples, or on one, and ``y`` there is
     the cubic Hermite interpolant of the two samples' values and rates: exact for a
     cubic, its error at most ``dt**4 / 384`` times the largest fourth derivative of ``y``
@@ -102,8 +105,9 @@ class DelayedSteps:
         self.n_x, self.n_delayed = f.size1_in(0), f.size1_in(1)
         #: Past samples the buffer holds: the oldest stage reads ``delay`` s back.
         self.depth = int(math.ceil(delay / dt - 1e-9))
-        #: Rows of the buffer: ``depth`` samples of (y, dy/dt after, dy/dt before), and the flag.
-        self.n_history = 3 * self.n_delayed * self.depth + 1
+        #: Rows of the buffer: ``depth`` samples of (y, dy/dt after, dy/dt before), then dy/dt
+        #: before the sample to come.
+        self.n_history = 3 * self.n_delayed * self.depth + self.n_delayed
 
     def _where(self, offset: float) -> tuple[int, float]:
         """(m, theta): ``offset`` [s] after the sample's start, less the delay, is sample m (0 the
@@ -128,7 +132,8 @@ class DelayedSteps:
             Shape (n_history,).
         """
         y0 = np.asarray(x0, float)[: self.n_delayed]
-        return np.append(np.tile(np.concatenate([y0, np.zeros(2 * self.n_delayed)]), self.depth), 0.0)
+        return np.append(np.tile(np.concatenate([y0, np.zeros(2 * self.n_delayed)]), self.depth),
+                         np.zeros(self.n_delayed))
 
     def sample(self, x, history, stages, p) -> tuple[ca.SX, ca.SX, ca.SX]:
         """One output sample: (state after it, buffer after it, ``y`` delayed at its start).
@@ -155,8 +160,9 @@ class DelayedSteps:
         # Each past sample: (y, its rate after the sample, its rate before it), newest first.
         past = [(history[w * k: w * k + nd], history[w * k + nd: w * k + 2 * nd], history[w * k + 2 * nd: w * (k + 1)])
                 for k in range(self.depth)]
-        begun = history[self.n_history - 1]  # 0 at the run's first sample, 1 after it
-        now = {"y": x[:nd], "after": None, "before": None}
+        # The rate just before this sample: at rest (0) before the run, else the previous
+        # sample's input at this state.
+        now = {"y": x[:nd], "after": None, "before": history[self.n_history - nd:]}
 
         def node(m: int):
             return (now["y"], now["after"], now["before"]) if m == 0 else past[-m - 1]
@@ -177,17 +183,20 @@ class DelayedSteps:
             if i == 0:
                 first = delayed(0.0)
                 k1 = self.f(xk, first, stages[:, 0], p)
-                now["after"], now["before"] = k1[:nd], begun * k1[:nd]
+                now["after"] = k1[:nd]
             else:
                 k1 = self.f(xk, delayed(t0), stages[:, 2 * i], p)
             y_half = delayed(t0 + h / 2)
             k2 = self.f(xk + h / 2 * k1, y_half, stages[:, 2 * i + 1], p)
             k3 = self.f(xk + h / 2 * k2, y_half, stages[:, 2 * i + 1], p)
-            k4 = self.f(xk + h * k3, delayed(t0 + h), stages[:, 2 * i + 2], p)
+            y_end = delayed(t0 + h)
+            k4 = self.f(xk + h * k3, y_end, stages[:, 2 * i + 2], p)
             xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        # The rate before the next sample: this sample's input at the state it ends in.
+        before_next = self.f(xk, y_end, stages[:, 2 * self.substeps], p)[:nd]
         newest = ca.vertcat(x[:nd], now["after"], now["before"])
         older = history[: w * (self.depth - 1)] if self.depth > 1 else ca.SX(0, 1)
-        return xk, ca.vertcat(newest, older, 1.0), first
+        return xk, ca.vertcat(newest, older, before_next), first
 
 
 def rk4_gain(z: np.ndarray) -> np.ndarray:
