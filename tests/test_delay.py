@@ -155,6 +155,25 @@ def test_critical_delay_matches_the_joint_space_characteristic_equation(dip):
     assert 0.19 < delay < 0.21 and 1.2 < frequency < 1.4
 
 
+def test_critical_delay_on_bodies_the_project_does_not_contain():
+    # Three adults drawn at random (tests/test_bodies.py's generator, another seed), each with its
+    # default gains: the loop's search and the joint-space equation agree, and the hip alone
+    # (the take-over's hip mode) tolerates far less than the whole upright loop.
+    from test_bodies import random_bodies
+
+    from dipfit.model import DIP
+    from dipfit.studies.delay import hip_critical_delay
+
+    for body in random_bodies(3, seed=20261220):
+        dip = DIP(body)
+        loop = ClosedLoop(dip, saturation=False)
+        tau_c, w_c = _joint_space_onset(dip, loop)
+        (delay, frequency), *_ = loop.delay_crossings()
+        assert delay == pytest.approx(tau_c, rel=1e-6), (body.mass, body.height)
+        assert 2 * np.pi * frequency == pytest.approx(w_c, rel=1e-6)
+        assert hip_critical_delay(loop)[0] < 0.25 * delay
+
+
 def test_simulated_sway_grows_past_the_critical_delay_and_decays_before(dip):
     # Just below and above the critical delay, a small lean sways at the rightmost root of the
     # characteristic equation (solved in joint space): its frequency, and its growth or decay.
