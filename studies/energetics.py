@@ -1,4 +1,5 @@
-"""The energetics study in full: `python studies/energetics.py [--quick] [--jobs N] [--out DIR]` (see dipfit.studies)."""
+"""The energetics study in full: `python studies/energetics.py [--quick] [--jobs N] [--out DIR]`
+(see dipfit.studies)."""
 
 from __future__ import annotations
 

@@ -159,10 +159,9 @@ def test_critical_delay_on_bodies_the_project_does_not_contain():
     # Three adults drawn at random (tests/test_bodies.py's generator, another seed), each with its
     # default gains: the loop's search and the joint-space equation agree, and the hip alone
     # (the take-over's hip mode) tolerates far less than the whole upright loop.
-    from test_bodies import random_bodies
-
     from dipfit.model import DIP
     from dipfit.studies.delay import hip_critical_delay
+    from test_bodies import random_bodies
 
     for body in random_bodies(3, seed=20261220):
         dip = DIP(body)

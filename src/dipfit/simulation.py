@@ -302,6 +302,11 @@ class Simulation:
     object to run the same protocol again with other gains (a sensitivity study, a fit's forward
     model) without rebuilding anything: ``run(gains)``; ``integrate(p)`` is the bare compiled call.
 
+    A loop with a ``delay`` is integrated with a history buffer
+    ([`DelayedSteps`][dipfit.integrate.DelayedSteps]: the delayed state interpolated between
+    past samples, the body standing still before the run); with no delay the integration is the
+    plain RK4.
+
     Parameters
     ----------
     loop : ClosedLoop
@@ -320,11 +325,6 @@ class Simulation:
         Output sampling rate [Hz], default ``SAMPLE_RATE`` (100 Hz).
     substeps : int, optional
         RK4 steps per output sample, default ``SUBSTEPS`` (3).
-
-    A loop with a ``delay`` is integrated with a history buffer
-    ([`DelayedSteps`][dipfit.integrate.DelayedSteps]: the delayed state interpolated between
-    past samples, the body standing still before the run); with no delay the integration is the
-    plain RK4 above.
 
     Raises
     ------

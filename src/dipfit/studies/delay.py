@@ -1,6 +1,6 @@
 """The paper's claims under a sensorimotor delay, and the largest delay each body tolerates.
 
-Every claim of [`CLAIMS`][dipfit.studies.bodies.CLAIMS] is rechecked with the controller fed the
+Every claim of ``CLAIMS`` (dipfit.studies.bodies) is rechecked with the controller fed the
 body's state of 0, 50, 100 and 150 ms ago (``ClosedLoop(delay=...)``) on the paper's subject and
 two other bodies of the panel. Two limits are measured per body:
 
