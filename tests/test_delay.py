@@ -251,9 +251,9 @@ def test_delayed_run_is_the_same_without_a_compiler(dip, monkeypatch):
     # The history buffer rides in the state of CasADi's mapaccum where no C compiler exists; the
     # run keeps the loop's own rows there too.
     protocol = stepped([0.5], periods=1)
-    compiled = simulate(ClosedLoop(dip, delay=0.03), protocol)
+    compiled = simulate(ClosedLoop(dip, delay=0.1), protocol)  # the loop of the delayed-copy check
     monkeypatch.setenv("DIPFIT_NO_COMPILE", "1")
-    virtual = simulate(ClosedLoop(dip, delay=0.03), protocol)
+    virtual = simulate(ClosedLoop(dip, delay=0.1), protocol)
     assert virtual.q.shape == compiled.q.shape
     assert np.abs(virtual.q - compiled.q).max() < 1e-12 and np.abs(virtual.tau - compiled.tau).max() < 1e-9
 
