@@ -273,3 +273,13 @@ def test_delayed_loop_converges_at_fourth_order_across_a_frequency_change(dip):
         ref = reference[:2, :: 2000 // rate][:, : run.shape[1]]
         errors.append(np.abs(run[:2, : ref.shape[1]] - ref).max())
     assert errors[0] < 1e-7 and 10 < errors[0] / errors[1] < 25
+
+
+def test_a_saved_delayed_run_records_its_delay(dip, tmp_path):
+    import json
+
+    protocol = stepped([0.2], periods=2)
+    simulate(ClosedLoop(dip, delay=0.1), protocol).save(tmp_path / "delayed")
+    simulate(ClosedLoop(dip), protocol).save(tmp_path / "plain")
+    assert json.loads((tmp_path / "delayed" / "summary.json").read_text())["delay_s"] == 0.1
+    assert "delay_s" not in json.loads((tmp_path / "plain" / "summary.json").read_text())

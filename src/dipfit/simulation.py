@@ -662,7 +662,7 @@ def write_simulation_files(result: SimulationResult, out: str | Path, *, reverse
         CoP range and base of support [m] and its name, the target's centre and amplitude [m], the
         gains (SI and normalised), the body; for a chirp ``chirp_duration_s`` [s] and, with
         ``reverse``, ``transition_up_hz``, ``transition_down_hz``, ``hysteresis_width_hz`` [Hz]
-        and ``reverse_fell``.
+        and ``reverse_fell``; ``delay_s`` [s] for a loop with a sensorimotor delay.
 
     Raises
     ------
@@ -680,7 +680,8 @@ def write_simulation_files(result: SimulationResult, out: str | Path, *, reverse
     drawn = replace(result, loop=None)
     strategy = loop.to_dict()["strategy"].name  # the one asked for ("none" is the loop's with the saturation off)
     label = _run_words(result.saturation, strategy, body) + (
-        "" if loop.passive.linear else f", {loop.passive_name} passive joints")
+        "" if loop.passive.linear else f", {loop.passive_name} passive joints") + (
+        f", {1e3 * loop.delay:.4g} ms delay" if loop.delay else "")
     phase = abs(relative_phase(result.q[:, 0], result.q[:, 1]))  # |relative phase| [deg], for both figures
     if protocol == "stepped":
         figures.draw(out / "timeseries.png", "timeseries_figure", drawn,
@@ -715,6 +716,8 @@ def write_simulation_files(result: SimulationResult, out: str | Path, *, reverse
         "gains_normalised": result.gains.normalised(body),
         "body": body.to_dict(),
     }
+    if loop.delay:  # a loop without delay writes the summary it always did
+        summary["delay_s"] = loop.delay
     if result.protocol.is_chirp:
         if reverse is not None:
             reverse = reverse if isinstance(reverse, SimulationResult) else reverse()
