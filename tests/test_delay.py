@@ -276,10 +276,14 @@ def test_delayed_loop_converges_at_fourth_order_across_a_frequency_change(dip):
 
 
 def test_a_saved_delayed_run_records_its_delay(dip, tmp_path):
-    import json
+    from dipfit.simulation import write_simulation_files
+
+    class NoFigures:  # the figures are another test's concern
+        @staticmethod
+        def draw(path, figure, *args, **options) -> None:
+            pass
 
     protocol = stepped([0.2], periods=2)
-    simulate(ClosedLoop(dip, delay=0.1), protocol).save(tmp_path / "delayed")
-    simulate(ClosedLoop(dip), protocol).save(tmp_path / "plain")
-    assert json.loads((tmp_path / "delayed" / "summary.json").read_text())["delay_s"] == 0.1
-    assert "delay_s" not in json.loads((tmp_path / "plain" / "summary.json").read_text())
+    delayed = write_simulation_files(simulate(ClosedLoop(dip, delay=0.1), protocol), tmp_path, figures=NoFigures())
+    plain = write_simulation_files(simulate(ClosedLoop(dip), protocol), tmp_path, figures=NoFigures())
+    assert delayed["delay_s"] == 0.1 and "delay_s" not in plain
