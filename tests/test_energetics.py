@@ -61,8 +61,10 @@ def test_quick_energetics_study_holds_both_modes_inside_the_band(tmp_path):
     assert rows.loc[(0.3, "up"), "mode"] == "in-phase" and rows.loc[(0.3, "down"), "mode"] == "anti-phase"
     assert summary.transition_down_hz < 0.3 < summary.transition_up_hz
     # Where both are held the anti-phase costs more mechanical power (measured 1.9x at 0.30 Hz)
-    # and less squared torque (0.56x): no cost of the three crosses inside the band.
+    # and less squared net torque (0.56x): no cost crosses inside the band. The active torques
+    # alone (the passive joints' share taken out) make the anti-phase dearer still (7x).
     assert summary.metabolic_anti_over_in_min > 1.5 and summary.torque_anti_over_in_max < 0.7
+    assert summary.active_metabolic_anti_over_in_min > 3 and summary.active_torque_anti_over_in_min > 3
     # In a periodic state the joint's net work is zero (W+ = -W-), so the metabolic proxy is
     # mean |P| times (1/0.25 + 1/1.2) / 2 = 2.417 at every held mode.
     held = table[table.held]

@@ -37,9 +37,12 @@ from dipfit.studies.bodies import PANEL, BodySpec
 
 __all__ = ["COSTS", "KEPT_PERIODS", "PERIODS", "SWEEP", "compare_modes", "mode_costs", "study_energetics", "sweep_to"]
 
-#: The summed costs compared, by the name of their column in the summary.
+#: The summed costs compared, by the name of their column in the summary: of the net joint
+#: torques, and the metabolic proxy of the active torques alone (the passive joints' torque
+#: taken out: elastic work is returned, and damping costs no metabolic energy).
 COSTS = {"metabolic": "total_metabolic_power_w", "power": "total_mean_abs_power_w",
-         "torque": "total_mean_squared_torque_n2m2"}
+         "torque": "total_mean_squared_torque_n2m2", "active_metabolic": "total_active_metabolic_power_w",
+         "active_torque": "total_active_mean_squared_torque_n2m2"}
 
 #: Periods per step (the paper's), and the last ones of the step at the frequency studied whose
 #: cost is reported (the first four hold the transient of the step's change).
@@ -89,10 +92,12 @@ def mode_costs(spec: BodySpec, frequencies) -> tuple[list[dict], dict]:
         relative_phase_sd_deg (mean and SD of |relative phase| over the kept periods), mode
         (the one held there), held (the mode it arrived in), then per joint (``ankle_``,
         ``hip_``) and summed (``total_``) mean_abs_power_w, mean_squared_torque_n2m2 and
-        metabolic_power_w; and the body's chirp transitions (transition_up_hz,
-        transition_down_hz).
+        metabolic_power_w of the net joint torque, and the same of the active torque (the
+        passive joints' torque taken out: ``ankle_active_metabolic_power_w``, ...); and the
+        body's chirp transitions (transition_up_hz, transition_down_hz).
     """
     loop = ClosedLoop(DIP(spec.body()))
+    passive = _passive_torque(loop)
     f_up = chirp_transition(simulate(loop, chirp("up")))
     f_down = chirp_transition(simulate(loop, chirp("down")))
     rows = []
@@ -109,15 +114,32 @@ def mode_costs(spec: BodySpec, frequencies) -> tuple[list[dict], dict]:
                 mode = "anti-phase" if phase.mean() > 90 else "in-phase"
                 row.update({"relative_phase_deg": float(phase.mean()), "relative_phase_sd_deg": float(phase.std()),
                             "mode": mode, "held": mode == arrived})
+                active = run.tau[kept] - passive(run.q[kept], run.dq[kept])
                 total = {}
                 for j, joint in enumerate(("ankle", "hip")):
-                    cost = joint_energetics(run.time[kept], run.dq[kept, j], run.tau[kept, j])
-                    for key in ("mean_abs_power_w", "mean_squared_torque_n2m2", "metabolic_power_w"):
-                        row[f"{joint}_{key}"] = cost[key]
-                        total[key] = total.get(key, 0.0) + cost[key]
+                    for kind, tau in (("", run.tau[kept, j]), ("active_", active[:, j])):
+                        cost = joint_energetics(run.time[kept], run.dq[kept, j], tau)
+                        for key in ("mean_abs_power_w", "mean_squared_torque_n2m2", "metabolic_power_w"):
+                            row[f"{joint}_{kind}{key}"] = cost[key]
+                            total[kind + key] = total.get(kind + key, 0.0) + cost[key]
                 row.update({f"total_{key}": value for key, value in total.items()})
             rows.append(row)
     return rows, {"body": spec.name, "transition_up_hz": f_up, "transition_down_hz": f_down}
+
+
+def _passive_torque(loop: ClosedLoop):
+    """``passive(q, dq) -> (N, 2)`` [N m]: the loop's passive joint torque at each sample."""
+    import casadi as ca
+
+    q, dq = ca.SX.sym("q", 2), ca.SX.sym("dq", 2)
+    p = loop.parameter_vector()
+    fitted = ca.DM(p[8:]) if p.size > 8 else None
+    one = ca.Function("passive", [q, dq], [loop.passive.torque(q, dq, ca.DM(p[4:6]), ca.DM(p[6:8]), fitted)])
+
+    def passive(angles: np.ndarray, rates: np.ndarray) -> np.ndarray:
+        return np.array(one.map(angles.shape[0])(angles.T, rates.T)).T
+
+    return passive
 
 
 def compare_modes(table: pd.DataFrame, column: str = "total_metabolic_power_w") -> dict:
@@ -218,7 +240,8 @@ def study_energetics(out: str | Path, *, quick: bool = False, jobs: int = 1, sch
 
 def _figure(table: pd.DataFrame, summary: pd.DataFrame):
     bodies = list(summary.body)
-    keys = (("total_metabolic_power_w", "metabolic proxy [W]"), ("total_mean_abs_power_w", "mean |power| [W]"),
+    keys = (("total_metabolic_power_w", "metabolic proxy [W]"),
+            ("total_active_metabolic_power_w", "metabolic proxy, active torque [W]"),
             ("total_mean_squared_torque_n2m2", "mean squared torque [N^2 m^2]"))
     fig, axes = plt.subplots(len(keys), len(bodies), figsize=(4.2 * len(bodies), 8.0), layout="constrained",
                              squeeze=False)
