@@ -287,3 +287,14 @@ def test_a_saved_delayed_run_records_its_delay(dip, tmp_path):
     delayed = write_simulation_files(simulate(ClosedLoop(dip, delay=0.1), protocol), tmp_path, figures=NoFigures())
     plain = write_simulation_files(simulate(ClosedLoop(dip), protocol), tmp_path, figures=NoFigures())
     assert delayed["delay_s"] == 0.1 and "delay_s" not in plain
+
+
+def test_a_still_body_stays_still_with_a_delay(dip):
+    # The delay moves no equilibrium, and the history starts as the body standing still: from the
+    # still posture, the target at rest (1e-9 m of motion), nothing moves. A history of zeros
+    # (upright) instead feeds the controller a 1.5 deg error at the start (measured: 3.7 deg of sway).
+    loop = ClosedLoop(dip, delay=0.1)
+    protocol = stepped([0.1], periods=1, amplitude=1e-9)
+    run = simulate(loop, protocol)
+    still = loop.equilibrium(run.protocol.offset)
+    assert np.abs(run.q - still).max() < 1e-7 and np.abs(run.dq).max() < 1e-7
