@@ -90,7 +90,8 @@ def delay_limits(spec: BodySpec, iterations: int = 6) -> dict:
     spec : BodySpec
         The body.
     iterations : int
-        Bisection steps between 0 and the critical delay (each halves the bracket).
+        Bisection steps (each halves the bracket, which runs from 0 to twice the hip's own
+        critical delay, or from there to the upright loop's where the run survives it).
 
     Returns
     -------
@@ -115,11 +116,18 @@ def delay_limits(spec: BodySpec, iterations: int = 6) -> dict:
         # The envelope from 4-8 s (the lean's faster modes gone) to 14-18 s.
         sway[share] = run.fell or ankle[(t >= 14) & (t < 18)].max() > ankle[(t >= 4) & (t < 8)].max()
     hip, hip_onset = hip_critical_delay(loop)
-    low, high = 0.0, critical
+
+    def survives(delay: float) -> bool:
+        return simulate(loop.variant(delay=delay), stepped(), sample_rate=1000.0, substeps=1).success
+
+    # The bracket: from no delay to twice the hip's own limit (the take-over's hip mode), or to
+    # the upright loop's where the stepped run survives that.
+    low, high = 0.0, min(critical, 2 * hip)
+    if high < critical and survives(high):
+        low, high = high, critical
     for _ in range(iterations):
         middle = 0.5 * (low + high)
-        run = simulate(loop.variant(delay=middle), stepped(), sample_rate=1000.0, substeps=1)
-        low, high = (middle, high) if run.success else (low, middle)
+        low, high = (middle, high) if survives(middle) else (low, middle)
     return {"body": spec.name, "critical_delay_s": critical, "onset_frequency_hz": onset,
             "decays_below": not sway[0.95], "grows_above": bool(sway[1.05]),
             "hip_critical_delay_s": hip, "hip_onset_frequency_hz": hip_onset,
