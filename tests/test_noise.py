@@ -259,3 +259,13 @@ def test_sensor_noise_sway_has_the_variance_of_the_linearised_loop(body):
     mean, se = ratio.mean(axis=0), ratio.std(axis=0, ddof=1) / math.sqrt(ratio.shape[0])
     assert np.all(se < 0.01), se
     assert np.all(np.abs(mean - 1) < 0.03), (mean, se)
+
+
+def test_a_delayed_loop_with_noise_is_refused_in_one_line(dip):
+    """The noisy integrator feeds the controller the present state: a delayed loop would be
+    simulated without its delay, so it is refused."""
+    from dipfit.noise import noisy_loop
+
+    with pytest.raises(NoiseError, match="delay") as caught:
+        noisy_loop(dp.ClosedLoop(dip, delay=0.1))
+    assert "\n" not in str(caught.value)

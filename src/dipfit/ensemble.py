@@ -243,7 +243,7 @@ def simulate_ensemble(
     UsageError
         If ``loop``, ``protocol`` or ``noise`` is not of its type.
     NoiseError
-        For a bad ``n``, ``seed``, ``jobs`` or ``torque``.
+        For a bad ``n``, ``seed``, ``jobs`` or ``torque``, or a loop with a sensorimotor delay.
 
     Examples
     --------

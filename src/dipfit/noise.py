@@ -337,9 +337,18 @@ def noisy_loop(loop: ClosedLoop, *, sensor: bool = False) -> tuple[ca.Function, 
         ``(x, r, p, w) -> y``, the rows of ``loop.output_layout``: the applied torque (noise
         included) [N m], the CoP [m] it gives the true state, the head [m], the nominal torque
         (on the sensed state) [N m] and the strategy's signals.
+
+    Raises
+    ------
+    NoiseError
+        If ``loop`` is not a ClosedLoop, or has a sensorimotor delay (not supported with noise).
     """
     if not isinstance(loop, ClosedLoop):
         raise NoiseError(f"noisy_loop needs a ClosedLoop, got a {type(loop).__name__}")
+    if getattr(loop, "delay", 0.0):
+        raise NoiseError(f"motor noise with a sensorimotor delay ({loop.delay:g} s) is not supported: the noisy "
+                         "integrator feeds the controller the present state; simulate the noisy loop with delay=0, "
+                         "or the delayed one without noise")
     dip = loop.dip
     x = ca.SX.sym("x", loop.n_states)
     r = ca.SX.sym("r", loop.n_inputs)
