@@ -201,7 +201,7 @@ def test_map_tasks_gives_the_same_results_in_order_on_every_backend():
 @pytest.mark.parametrize(("args", "message"), [
     (["coupling", "--quick", "--scheduler", "127.0.0.1:8786"], "not a Dask scheduler address"),
     (["sensitivity", "--quick", "--scheduler", "local"],
-     "--scheduler applies to the cohort, coupling and hallmarks studies"),
+     "--scheduler applies to the cohort, coupling, hallmarks, delay and energetics studies"),
     (["hallmarks", "--quick", "--scheduler", "127.0.0.1:8786"], "not a Dask scheduler address"),
     (["coupling", "--quick", "--trials", "."], "--trials applies to the cohort study only"),
 ])

@@ -37,8 +37,20 @@ from dipfit.integrate import rk4
 from dipfit.records import Record
 
 __all__ = [
-    "SIGMA_REF", "EventSpec", "Layout", "block_width", "blocks", "chain", "interval_blocks", "layout", "seed_nodes",
-    "sensitivity", "solver",
+    "CYCLE_ITERATIONS",
+    "CYCLE_TOLERANCE",
+    "SIGMA_REF",
+    "EventSpec",
+    "Layout",
+    "block_width",
+    "blocks",
+    "chain",
+    "cycling",
+    "interval_blocks",
+    "layout",
+    "seed_nodes",
+    "sensitivity",
+    "solver",
 ]
 
 #: Scale of the residuals inside the NLP [rad]: residuals of order one for 0.06 deg errors.
@@ -270,13 +282,53 @@ def layout(records: list[Record], step_offsets: list[int], n_steps: int, shared:
 iteration_report = [None]
 
 
+#: A solve cycles when its cost has come back, every second iteration, to within this relative
+#: difference ...
+CYCLE_TOLERANCE = 1e-6
+#: ... over this many iterations, while the two costs it alternates between differ by more than
+#: ten times that (a 200 Hz twin's whole trial alternated between two iterates 0.79 apart, costs
+#: 3e-5 apart, from its 20th iteration to the 40th at the damping of 1).
+CYCLE_ITERATIONS = 6
+
+
+def cycling(costs: list[float]) -> bool:
+    """Whether the last costs of a solve alternate between two values (CYCLE_TOLERANCE,
+    CYCLE_ITERATIONS): Gauss-Newton steps bouncing between two iterates, which more damping
+    ends.
+
+    Parameters
+    ----------
+    costs : list of float
+        The cost at each iteration so far.
+
+    Returns
+    -------
+    bool
+        True for a two-cycle over the last CYCLE_ITERATIONS + 2 costs.
+    """
+    if len(costs) < CYCLE_ITERATIONS + 2:
+        return False
+    f = np.asarray(costs[-(CYCLE_ITERATIONS + 2):], float)
+    scale = np.max(np.abs(f))
+    if not (np.all(np.isfinite(f)) and scale > 0):
+        return False
+    back = np.abs(f[2:] - f[:-2]) <= CYCLE_TOLERANCE * scale
+    apart = np.abs(np.diff(f)) > 10 * CYCLE_TOLERANCE * scale
+    return bool(np.all(back) and np.all(apart))
+
+
 class _Iterations(ca.Callback):
-    """Ipopt's intermediate callback: counts iterations and hands the count to iteration_report."""
+    """Ipopt's intermediate callback: counts iterations and hands the count to iteration_report;
+    with ``stop_cycles`` set (``begin``), it stops a solve whose costs cycle (``cycling``):
+    Ipopt then returns User_Requested_Stop, and the fit goes on with more damping."""
 
     def __init__(self, nx: int, ng: int, n_data: int) -> None:
         ca.Callback.__init__(self)
         self.nx, self.ng, self.n_data = nx, ng, n_data
         self.count = 0
+        self.costs: list[float] = []
+        self.stop_cycles = False
+        self.stopped_cycling = False
         self.construct("fit_iterations", {})
 
     def get_n_in(self):
@@ -301,10 +353,19 @@ class _Iterations(ca.Callback):
             return ca.Sparsity.dense(self.ng)
         return ca.Sparsity(0, 0)
 
+    def begin(self, *, stop_cycles: bool) -> None:
+        """Before a solve: forget the last solve's costs; stop this one if it cycles."""
+        self.costs, self.stop_cycles, self.stopped_cycling = [], stop_cycles, False
+
     def eval(self, arg):
         self.count += 1
         if iteration_report[0] is not None:
             iteration_report[0](self.count)
+        if self.stop_cycles:
+            self.costs.append(float(arg[1]))
+            if cycling(self.costs):
+                self.stopped_cycling = True
+                return [1]
         return [0]
 
 

@@ -248,8 +248,9 @@ class Problem:
         return self._solvers[key]
 
     def solve(self, w0: np.ndarray, start: int = 0, progress: Progress | None = None) -> Solved:
-        """Solve from w0 with the first damping of FitOptions.damping; where that does not converge,
-        go on from where it stopped with the next, larger one (Levenberg-Marquardt's remedy).
+        """Solve from w0 with the first damping of FitOptions.damping; where that does not converge
+        (or its iterates cycle between two points: nlp.cycling), go on from where it stopped with
+        the next, larger one (Levenberg-Marquardt's remedy).
         ``progress`` (or the problem's own) hears of the iterations every few seconds.
 
         Parameters
@@ -269,9 +270,13 @@ class Problem:
         iterations, best, w = 0, None, w0
         progress = progress or self.progress
         limits = self.attempt_limits()
-        for damping, attempt_limit in zip(self.options.damping, limits, strict=True):
+        for attempt, (damping, attempt_limit) in enumerate(zip(self.options.damping, limits, strict=True)):
             solver = self.solver(damping, attempt_limit)
             limit = sum(limits)
+            # An attempt but the last stops where its iterates cycle (nlp.cycling): more damping ends it.
+            callback = getattr(solver, "_dipfit_callback", None)
+            if callback is not None:
+                callback.begin(stop_cycles=attempt + 1 < len(limits))
             with watching() as interrupted, _reporting(progress, self.label, iterations, limit):
                 solution = solver(x0=w, lbx=self.lbw, ubx=self.ubw, lbg=0, ubg=0, p=self.data)
             interrupted.reraise()  # Ipopt swallows Ctrl-C: re-raise it (dipfit._interrupt)

@@ -1,4 +1,4 @@
-"""Timing the take-over: the schedule's window holds a twin's real take-over, and the scan of the
+"""A new subject's fit. Timing the take-over: the schedule's window holds a twin's real take-over, and the scan of the
 step's model finds it from a start on the wrong side of a period.
 
 Twins of random bodies (both tables, 48-110 kg, feet 0.20-0.30 m, gains within 25 % of each
@@ -116,3 +116,44 @@ def test_further_starts_stop_at_their_time_budget(dip):
             assert r.extra["starts_budget_hit"] == (expected is not None)
         assert len(notes) == (3 if expected is not None else 0)
         assert all(f"further starts stopped after {MIN_FURTHER_STARTS} of" in note for note in notes)
+
+
+def test_a_two_cycle_of_costs_is_told_from_convergence():
+    from dipfit.fitting.nlp import CYCLE_ITERATIONS, cycling
+
+    two = [20613.817, 20613.135] * (CYCLE_ITERATIONS // 2 + 1)
+    assert cycling([2.1e4, 2.09e4] + two)
+    assert not cycling(two[: CYCLE_ITERATIONS + 1])  # too short to tell
+    converging = list(2.0e4 + 100 * 0.5 ** np.arange(12))
+    assert not cycling(converging)
+    damped = list(2.0e4 + 50 * (-0.7) ** np.arange(12))  # alternating, but each swing smaller
+    assert not cycling(damped)
+    assert not cycling([1.0, float("nan")] * 6)
+
+
+def test_a_cycling_attempt_goes_on_with_more_damping(dip, monkeypatch):
+    """Where the first damping's iterates cycle, its solve stops there and the next damping
+    goes on from its last iterate to the same optimum (the cycle detector forced on after three
+    iterations: the wiring, not the criterion)."""
+    from dipfit.fitting import Bounds, nlp
+    from dipfit.fitting.solve import Problem
+    from dipfit.records import Record
+
+    run = simulate(ClosedLoop(dip, saturation=False), stepped([0.30], periods=4))
+    rng = np.random.default_rng(3)
+    step = Step(run.time, run.target, run.q + rng.normal(0, np.radians(0.1), run.q.shape), 0.30)
+    loop = ClosedLoop(dip, saturation=False, memory="input")
+    options = FitOptions(damping=(1.0, 10.0))
+    p_ref = parameter_reference(loop)
+
+    def solved(problem):
+        return problem.solve(problem.initial_w(loop.parameter_vector()[None, :] / p_ref))
+
+    plain = solved(Problem(loop, [Record.of_step(step)], None, (), Bounds.physiological(dip.body), options, p_ref))
+    monkeypatch.setattr(nlp, "cycling", lambda costs: len(costs) >= 3)
+    problem = Problem(loop, [Record.of_step(step)], None, (), Bounds.physiological(dip.body), options, p_ref)
+    stopped = solved(problem)
+    first = problem.solver(1.0, problem.attempt_limits()[0])._dipfit_callback
+    assert first.stopped_cycling and stopped.iterations > 2  # stopped at the first damping, went on with 10
+    assert stopped.status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+    assert stopped.cost == pytest.approx(plain.cost, rel=1e-6)
