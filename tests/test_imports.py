@@ -218,6 +218,8 @@ STAGES = (
     ("dipfit.records", "dipfit.io"),
     ("dipfit.fitting",),
     ("dipfit.studies",),
+    # The report reads fit folders and cohorts (files), analyses a trial again and draws with plots.
+    ("dipfit.report",),
     ("dipfit.plots", "dipfit.cli", "dipfit.jobs", "dipfit.__main__"),
 )
 
@@ -226,8 +228,11 @@ STAGES = (
 #: ``SimulationResult.steps()`` / ``.plot()`` computing the per-step table with the analysis and
 #: the metrics, which read a run's fields (``analysis.SteppedRun``), never the class; and
 #: ``SimulationResult.save()`` writing through the edge's file writers (the output folder and the
-#: CSV writer), which take paths and plain tables, never the class.
+#: CSV writer), which take paths and plain tables, never the class; and ``GainTable.report()``
+#: writing its page through the report, which reads the folder ``GainTable.save()`` wrote (files),
+#: never the class.
 UPWARD_ALLOWED = {
+    ("dipfit.fitting.results", "dipfit.report"),
     ("dipfit.simulation", "dipfit.analysis"),
     ("dipfit.simulation", "dipfit.metrics"),
     ("dipfit.simulation", "dipfit.io.outputs"),

@@ -257,5 +257,9 @@ def analyze(trial: Recording) -> Analysis:
     samples = data.assign(ankle_torque_nm=tau[:, 0], hip_torque_nm=tau[:, 1], cop_implied_m=cop)
     transition = transition_frequency(steps.frequency_hz, steps.relative_phase_deg)
     transitions = sweep_transitions(steps) if "direction" in steps.columns else {}
-    return Analysis(steps, samples, transition, title=f"(a) relative phase, {trial.path.name}",
+    # The subject's id where the trial knows it (a trial file's sidecar), so every figure says whose it is.
+    describe = getattr(trial, "summary", None)
+    subject = describe().get("subject", "") if callable(describe) else ""
+    who = f"{subject}, " if subject else ""
+    return Analysis(steps, samples, transition, title=f"(a) relative phase, {who}{trial.path.name}",
                     transitions=transitions)

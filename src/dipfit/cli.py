@@ -325,6 +325,50 @@ def _study_command(args: argparse.Namespace) -> int:
     return 0
 
 
+def _report_command(args: argparse.Namespace) -> int:
+    from dipfit.report import detect, write_cohort, write_report
+
+    kind = detect(args.path)
+    given = [name for name, value in (("--no-saturation", args.no_saturation), ("--steps", args.steps),
+                                      ("--passive", args.passive != "linear"), ("--mode", args.mode != "auto"),
+                                      ("--trust-posture", args.trust_posture)) if value]
+    if kind != "trial" and given:
+        raise CommandError(f"{', '.join(given)}: fit options apply when the report is given a trial to fit; "
+                           f"{args.path} is {'a fit folder' if kind == 'fit' else 'a cohort'} already fitted")
+    if kind in ("cohort", "fits"):
+        if args.trial or args.compare:
+            raise CommandError("--trial and --compare apply to one fit's report, not to a cohort's")
+        index = write_cohort(args.path, args.out)
+        print(f"wrote {index} and a report per subject")
+        return 0
+    out = Path(args.out) if args.out else (Path(args.path) / "report.html" if kind == "fit"
+                                           else Path(f"{Path(args.path).stem}-report.html"))
+    if kind == "fit":
+        write_report(args.path, out, trial=args.trial, compare=args.compare or ())
+        print(f"wrote {out}")
+        return 0
+    # A trial: fit it first, with the fit command's options, into a folder that is removed after.
+    import tempfile
+
+    from dipfit.fitting import FitOptions
+    from dipfit.io import read_trial
+    from dipfit.jobs import run_fit
+    from dipfit.report.build import _check_out
+
+    if args.trial:
+        raise CommandError(f"--trial: {args.path} is the trial already")
+    _check_out(out)  # before the fit: a bad --out is refused at once
+    trial = read_trial(args.path, checks="warn" if args.trust_posture else "strict")
+    with tempfile.TemporaryDirectory(prefix="dipfit-report-") as folder:
+        with _progress("fit") as progress:
+            table = run_fit(trial, folder, saturation=not args.no_saturation, frequencies=args.steps,
+                            mode=args.mode, options=FitOptions(starts=args.starts, jobs=max(args.jobs, 1)),
+                            passive=args.passive, progress=progress)
+        write_report(folder, out, compare=args.compare or ())
+    print(f"wrote {out}: {sum(r.success for r in table.results)} of {len(table.results)} steps fitted")
+    return 1 if table.all_failed else 0
+
+
 def _demo_command(args: argparse.Namespace) -> int:
     from dipfit.io import output_folder
     from dipfit.jobs import run_demo
@@ -586,6 +630,34 @@ def build_parser() -> argparse.ArgumentParser:
                           "way (backward lean or hip extension positive), e.g. ankle=-1,hip=-1")
     imp.add_argument("--flip", metavar="ROLE,...", help="a table: the same as --signs ROLE=-1 for each role named")
     imp.set_defaults(run=_import_command)
+
+    report = commands.add_parser(
+        "report", help="one self-contained HTML report of a fit (or a trial, fitted first, or a cohort)",
+        description="Write a report to share: one HTML file with every figure inside it (it opens from a USB "
+                    "stick, nothing is fetched): the subject and body, the trial's quality, the analysis, the "
+                    "gain table with every flag explained, each step's measured and fitted angles with the "
+                    "residual, the take-over events, the model and a methods paragraph with its references. "
+                    "PATH is a fit folder (dipfit fit --out; default --out PATH/report.html), a trial CSV "
+                    "(fitted first with the fit options below; default --out STEM-report.html), or a cohort "
+                    "(dipfit study cohort --out, or a folder of fit folders: an index page and a page per "
+                    "subject into --out, default PATH/report/).")
+    report.add_argument("path", metavar="PATH", help="a fit folder, a trial CSV or a cohort's folder")
+    report.add_argument("--out", metavar="FILE", help="the HTML file to write (a cohort: the folder)")
+    report.add_argument("--trial", metavar="TRIAL.csv",
+                        help="the trial of a fit folder, where the one it recorded has moved")
+    report.add_argument("--compare", nargs="+", metavar="DIR",
+                        help="other fit folders of the same trial (another --passive model, --no-saturation) "
+                             "whose AIC and BIC the model choice sets beside this fit's")
+    report.add_argument("--no-saturation", action="store_true", help="a trial: fit without the ankle saturation")
+    report.add_argument("--steps", type=_frequencies, metavar="F1,F2,...", help="a trial: fit only these steps [Hz]")
+    report.add_argument("--mode", choices=["auto", "whole-trial", "per-step"], default="auto",
+                        help="a trial: as dipfit fit --mode")
+    report.add_argument("--starts", type=_starts, default=4, metavar="N", help="a trial: as dipfit fit --starts")
+    report.add_argument("--jobs", type=_jobs, default=1, metavar="N", help="a trial: as dipfit fit --jobs")
+    report.add_argument("--passive", choices=list(PASSIVE_MODELS), default="linear",
+                        help="a trial: as dipfit fit --passive")
+    report.add_argument("--trust-posture", action="store_true", help="a trial: " + TRUST_POSTURE_HELP)
+    report.set_defaults(run=_report_command)
 
     demo = commands.add_parser(
         "demo", help="the main job end to end on the shipped reference subject, with figures",

@@ -21,6 +21,7 @@ __all__ = [
     "FitError",
     "OutputError",
     "ProtocolError",
+    "ReportError",
     "SchedulerError",
     "UsageError",
 ]
@@ -59,6 +60,12 @@ class OutputError(DipfitError, ValueError):
     """An output folder that cannot be written as asked: a file there that dipfit did not write
     would be replaced, an input would be overwritten, another run is writing into it, or the
     folder cannot be created. The message names the folder and file, and the fix."""
+
+
+class ReportError(DipfitError, ValueError):
+    """A report that cannot be made: a folder that is neither a fit nor a cohort, a file of it
+    missing or damaged, fits of different trials set side by side. The message names the folder
+    or file and the fix."""
 
 
 class SchedulerError(DipfitError, ConnectionError):

@@ -180,11 +180,7 @@ def subject_id(trial: Trial) -> str:
     str
         The id, e.g. "reference-synthetic".
     """
-    try:
-        meta = json.loads(Path(trial.path).with_suffix(".json").read_text())
-        return str(meta.get("subject", {}).get("id", "") or "")
-    except (OSError, ValueError, AttributeError, TypeError):
-        return ""
+    return trial.summary()["subject"]
 
 
 def run_fit(trial: Trial, out: str | Path, *, saturation: bool = True, frequencies=None, mode: str = "auto",

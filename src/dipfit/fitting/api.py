@@ -244,8 +244,19 @@ def fit(trial, *, steps=None, saturation: bool = True, strategy="takeover", mode
 
 def _fit_trial(trial, *, steps, saturation: bool, strategy, mode: str, shared, bounds: Bounds | None,
                options: FitOptions | None, bos: str, passive, progress: Progress | None) -> GainTable:
-    """[`fit`][dipfit.fitting.api.fit] with its progress callback resolved, stage by stage."""
+    """[`fit`][dipfit.fitting.api.fit] with its progress callback resolved: the trial read and
+    checked, fitted, and the table told whose trial it was (its ``subject`` and ``trial``)."""
     trial, passive = _read_and_check(trial, mode, passive)
+    table = _fit_checked(trial, steps=steps, saturation=saturation, strategy=strategy, mode=mode, shared=shared,
+                         bounds=bounds, options=options, bos=bos, passive=passive, progress=progress)
+    facts = trial.summary()
+    table.subject, table.trial, table.saturation = facts["subject"], facts, bool(saturation)
+    return table
+
+
+def _fit_checked(trial, *, steps, saturation: bool, strategy, mode: str, shared, bounds: Bounds | None,
+                 options: FitOptions | None, bos: str, passive, progress: Progress | None) -> GainTable:
+    """The fit of a trial read and checked, stage by stage."""
     run = _set_up(trial, steps, saturation=saturation, strategy=strategy, bos=bos, passive=passive, bounds=bounds,
                   options=options or FitOptions(), progress=progress)
     schedule = _takeover_schedule(run.loop, trial)

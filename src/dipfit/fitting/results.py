@@ -379,16 +379,31 @@ class GainTable:
         What the fit had to say (e.g. why the whole-trial fit was not used).
     passive : str
         The passive model fitted (default ``"linear"``).
+    subject : str
+        The subject's id (its trial sidecar's ``subject.id``; [`fit`][dipfit.fitting.api.fit]
+        sets it), named in the figures' titles and the report; default "".
+    truth : Gains, optional
+        The gains that generated the data, where known (a twin, a synthetic subject), drawn in
+        ``gains.png`` and the report.
+    trial : dict, optional
+        What the trial was ([`Trial.summary`][dipfit.io.trial.Trial.summary]: path, rate,
+        duration, provenance, the checks' notes, the body); [`fit`][dipfit.fitting.api.fit]
+        sets it, ``summary.json`` keeps it and the report reads it.
+    saturation : bool, optional
+        Whether the loop fitted had the ankle saturation (None: not recorded);
+        [`fit`][dipfit.fitting.api.fit] sets it.
     """
 
     def __init__(self, results: list[FitResult], *, mode: str = "per-step", schedule: ShareSchedule | None = None,
                  aic: float = float("nan"), bic: float = float("nan"), seconds: float = float("nan"),
-                 bounds: Bounds | None = None, notes: tuple = (), passive: str = "linear") -> None:
+                 bounds: Bounds | None = None, notes: tuple = (), passive: str = "linear", subject: str = "",
+                 truth: Gains | None = None, trial: dict | None = None, saturation: bool | None = None) -> None:
         self.results = list(results)
         self.mode, self.schedule, self.aic, self.bic, self.seconds = mode, schedule, aic, bic, seconds
         self.bounds, self.notes, self.passive = bounds, tuple(notes), passive
+        self.subject, self.truth, self.trial, self.saturation = subject, truth, trial, saturation
 
-    def save(self, folder: str | Path) -> Path:
+    def save(self, folder: str | Path, *, truth: Gains | None = None, subject: str | None = None) -> Path:
         """Write the fit's files into ``folder``, all or nothing, as ``dipfit fit --out`` does:
         ``gains.csv``, ``correlations.csv``, ``summary.json``, ``gains.png`` and a figure per step
         ([`write_fit_files`][dipfit.fitting.results.write_fit_files], through
@@ -399,6 +414,10 @@ class GainTable:
         folder
             The output folder; created if missing. Only files a previous dipfit run wrote there
             are replaced.
+        truth : Gains, optional
+            The generating gains, drawn in ``gains.png``; default the table's ``truth``.
+        subject : str, optional
+            The subject's id in the figures' titles; default the table's ``subject``.
 
         Returns
         -------
@@ -413,8 +432,48 @@ class GainTable:
         from dipfit.io.outputs import output_folder
 
         with output_folder(folder, produces=FIT_FILES, command="GainTable.save") as staging:
-            write_fit_files(self, staging)
+            write_fit_files(self, staging, truth=truth, subject=subject)
         return Path(folder)
+
+    def report(self, path: str | Path, *, truth: Gains | None = None, subject: str | None = None,
+               compare=()) -> Path:
+        """Write the fit's report: one self-contained HTML file (figures inline, nothing fetched),
+        as ``dipfit report`` writes it ([`write_report`][dipfit.report.write_report]).
+
+        The fit's files are written to a temporary folder ([`save`][dipfit.fitting.results.GainTable.save])
+        and the report is read from them, so that the report of a table and the report of its saved
+        folder are the same page. Where the table knows its trial (``trial``, set by
+        [`fit`][dipfit.fitting.api.fit]) and the file is still there, the report analyses it too.
+
+        Parameters
+        ----------
+        path
+            The HTML file to write (written whole or not at all); its folder must exist.
+        truth : Gains, optional
+            The generating gains, drawn and tabled; default the table's ``truth``.
+        subject : str, optional
+            The subject's id; default the table's ``subject``.
+        compare : sequence of paths, optional
+            Other fit folders of the same trial (another passive model, the saturation off), whose
+            AIC and BIC the report sets beside this fit's.
+
+        Returns
+        -------
+        Path
+            ``path``.
+
+        Raises
+        ------
+        ReportError
+            If ``path`` cannot be written or a folder of ``compare`` is not a fit of the same trial.
+        """
+        import tempfile
+
+        from dipfit.report import write_report
+
+        with tempfile.TemporaryDirectory(prefix="dipfit-report-") as folder:
+            self.save(Path(folder) / "fit", truth=truth, subject=subject)
+            return write_report(Path(folder) / "fit", path, compare=compare)
 
     def to_dataframe(self) -> pd.DataFrame:
         """The table of ``gains.csv``.
@@ -527,7 +586,8 @@ def _visit_suffix(result: FitResult) -> str:
 FIT_FILES = ("gains.csv", "correlations.csv", "gains.png", "summary.json")
 
 
-def write_fit_files(table: GainTable, out: str | Path, *, truth: Gains | None = None, subject: str = "") -> Path:
+def write_fit_files(table: GainTable, out: str | Path, *, truth: Gains | None = None,
+                    subject: str | None = None) -> Path:
     """Write gains.csv, correlations.csv, the figures and summary.json of a fit into ``out``.
 
     The step figures are drawn by forked processes (``dipfit.parallel``, where it is safe) while
@@ -542,9 +602,10 @@ def write_fit_files(table: GainTable, out: str | Path, *, truth: Gains | None = 
     out
         An existing folder.
     truth : Gains, optional
-        The gains that generated the data (a synthetic subject's), drawn in ``gains.png``.
+        The gains that generated the data (a synthetic subject's), drawn in ``gains.png``;
+        default the table's ``truth``.
     subject : str, optional
-        The subject's id, named in the figures' titles.
+        The subject's id, named in the figures' titles; default the table's ``subject``.
 
     Returns
     -------
@@ -556,6 +617,8 @@ def write_fit_files(table: GainTable, out: str | Path, *, truth: Gains | None = 
     from dipfit.plots import gains_figure, save
 
     out = Path(out)
+    truth = table.truth if truth is None else truth
+    subject = table.subject if subject is None else subject
     with Figures(parallel=True) as figures:
         for result in table.results:
             figures.draw(out / f"fit_{result.frequency:.2f}hz{_visit_suffix(result)}.png", "fit_figure", result,
@@ -564,7 +627,9 @@ def write_fit_files(table: GainTable, out: str | Path, *, truth: Gains | None = 
         write_table(frame, out / "gains.csv")
         write_table(table.correlations(), out / "correlations.csv")
         save(gains_figure(frame, bounds=table.bounds, truth=truth, subject=subject), out / "gains.png")
-    (out / "summary.json").write_text(json.dumps(fit_summary(table), indent=2, allow_nan=False) + "\n")
+    summary = fit_summary(table)
+    summary.update({"subject": subject, "truth": None if truth is None else truth.to_dict()})
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
     return out
 
 
@@ -581,8 +646,15 @@ def fit_summary(table: GainTable) -> dict:
     dict
         ``mode``, ``passive``, ``shared``, ``steps``, ``steps_fitted``, ``aic``, ``bic`` (None
         if not finite), ``seconds``, ``takeover_events`` (kind, time [s], window [s], SE [s])
-        and ``notes``.
+        and ``notes``; then what a report reads: ``subject`` (the id, "" if unknown),
+        ``saturation`` (the loop's, None if unknown),
+        ``trial`` (the table's [`Trial.summary`][dipfit.io.trial.Trial.summary], None if
+        unknown), ``bounds`` (``lower`` and ``upper`` by parameter, SI; None if unknown),
+        ``truth`` (the generating gains' ``Gains.to_dict``, None if unknown) and
+        ``dipfit_version``.
     """
+    import dipfit
+
     def number(x):
         return None if x is None or not math.isfinite(x) else float(x)
 
@@ -600,4 +672,10 @@ def fit_summary(table: GainTable) -> dict:
     return {"mode": table.mode, "passive": table.passive, "shared": shared, "steps": len(table.results),
             "steps_fitted": sum(r.success for r in table.results),
             "aic": number(table.aic), "bic": number(table.bic), "seconds": round(float(table.seconds), 2),
-            "takeover_events": events, "notes": list(table.notes)}
+            "takeover_events": events, "notes": list(table.notes),
+            "subject": table.subject, "trial": table.trial, "saturation": table.saturation,
+            "bounds": None if table.bounds is None else {
+                "lower": dict(zip(GAIN_NAMES, map(number, table.bounds.lower[:8]), strict=True)),
+                "upper": dict(zip(GAIN_NAMES, map(number, table.bounds.upper[:8]), strict=True))},
+            "truth": None if table.truth is None else table.truth.to_dict(),
+            "dipfit_version": dipfit.__version__}

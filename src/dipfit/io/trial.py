@@ -177,6 +177,51 @@ class Trial:
 
         return analyze(self).plot()
 
+    def summary(self) -> dict:
+        """What a report says of the trial: where it came from and how it was sampled.
+
+        Returns
+        -------
+        dict
+            ``path`` (str), ``name``, ``subject`` (the sidecar's ``subject.id``, "" if none),
+            ``subject_table`` (the anthropometric table named in the sidecar, "" if none),
+            ``mass_kg``, ``height_m``, ``foot_length_m`` (the sidecar's, None if not given),
+            ``body_given`` (True where the sidecar gives the segments themselves, no table),
+            ``samples``, ``sampling_rate_hz`` [Hz], ``duration_s`` [s] (samples over rate),
+            ``steps`` (their number), ``frequencies_hz`` (each step's, in order), ``columns``,
+            ``source`` (the sidecar's provenance: how it was recorded, filled and filtered),
+            ``notes`` (the doubts of the plausibility checks) and ``body``
+            ([`Body.to_dict`][dipfit.anthropometrics.Body.to_dict]).
+        """
+        from dipfit.metrics import step_runs
+
+        subject: dict = {}
+        meta = None
+        try:
+            meta = json.loads(Path(self.path).with_suffix(".json").read_text(encoding="utf-8"))
+            subject = (meta.get("subject") or {}) if isinstance(meta, dict) else {}
+        except (OSError, ValueError):
+            subject = {}
+        if not isinstance(subject, dict):
+            subject = {}
+        explicit = isinstance(meta, dict) and isinstance(meta.get("body"), dict)
+        runs = step_runs(self.data.frequency_hz.to_numpy())
+
+        def number(key):
+            try:
+                return float(subject[key])
+            except (KeyError, TypeError, ValueError):
+                return None
+
+        return {"path": str(Path(self.path).resolve()), "name": Path(self.path).name,
+                "subject": str(subject.get("id", "") or ""), "subject_table": str(subject.get("table", "") or ""),
+                "mass_kg": number("mass_kg"), "height_m": number("height_m"), "foot_length_m": number("foot_length_m"),
+                "body_given": explicit,
+                "samples": len(self.data), "sampling_rate_hz": float(self.sampling_rate),
+                "duration_s": len(self.data) / float(self.sampling_rate), "steps": len(runs),
+                "frequencies_hz": [float(f) for _, _, f in runs], "columns": list(self.data.columns),
+                "source": self.source, "notes": list(self.notes), "body": self.body.to_dict()}
+
     def __repr__(self) -> str:
         from dipfit.metrics import step_runs
 
