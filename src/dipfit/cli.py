@@ -353,11 +353,11 @@ def _report_command(args: argparse.Namespace) -> int:
     from dipfit.fitting import FitOptions
     from dipfit.io import read_trial
     from dipfit.jobs import run_fit
-    from dipfit.report.build import _check_out
+    from dipfit.report.build import check_out
 
     if args.trial:
         raise CommandError(f"--trial: {args.path} is the trial already")
-    _check_out(out)  # before the fit: a bad --out is refused at once
+    check_out(Path(out))  # before the fit: a bad --out is refused at once
     trial = read_trial(args.path, checks="warn" if args.trust_posture else "strict")
     with tempfile.TemporaryDirectory(prefix="dipfit-report-") as folder:
         with _progress("fit") as progress:

@@ -36,11 +36,13 @@ from dipfit.report.words import (
     outcome_sentence,
 )
 
-__all__ = ["FitSource", "detect", "read_cohort", "read_fit_folder", "render_cohort", "render_fit", "write_cohort",
-           "write_report"]
+__all__ = ["FitSource", "check_out", "detect", "read_cohort", "read_fit_folder", "render_cohort", "render_fit",
+           "write_cohort", "write_report"]
 
 #: The parameters' units, by the name's start.
 UNITS = {"kp": "N m/rad", "kd": "N m s/rad", "stiffness": "N m/rad", "damping": "N m s/rad"}
+#: What a table shows for a number that is not there (NaN): an en dash.
+DASH = "\u2013"
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 #: What a folder of fit folders' sub-folder must hold to be one.
 FIT_MARKERS = ("gains.csv", "summary.json")
@@ -202,7 +204,7 @@ def _number(value, digits: int = 4) -> str:
     except (TypeError, ValueError):
         return str(value)
     if math.isnan(x):
-        return "–"
+        return DASH
     if math.isinf(x):
         return "inf"
     if x == 0:
@@ -215,7 +217,7 @@ def _fixed(value, decimals: int = 2) -> str:
         x = float(value)
     except (TypeError, ValueError):
         return str(value)
-    return "–" if not math.isfinite(x) else f"{x:.{decimals}f}"
+    return DASH if not math.isfinite(x) else f"{x:.{decimals}f}"
 
 
 def _is_true(value) -> bool:
@@ -330,8 +332,9 @@ def _analysis_section(source: FitSource) -> dict | None:
     hysteresis = None
     if analysis.transitions:
         up, down = analysis.transitions.get("up"), analysis.transitions.get("down")
-        hysteresis = {"up": "none" if up is None else f"{up:.3f} Hz", "down": "none" if down is None else f"{down:.3f} Hz",
-                      "width": "–" if up is None or down is None else f"{up - down:.3f} Hz"}
+        hysteresis = {"up": "none" if up is None else f"{up:.3f} Hz",
+                      "down": "none" if down is None else f"{down:.3f} Hz",
+                      "width": DASH if up is None or down is None else f"{up - down:.3f} Hz"}
     return {"rows": rows, "transition": words, "hysteresis": hysteresis,
             "figure": _image(figure, f"Per-step analysis of {source.label}: ankle-hip relative phase, peak-to-peak "
                                      f"joint angles and joint torque amplitudes against the target frequency; "
@@ -391,7 +394,8 @@ def _steps_section(source: FitSource) -> list[dict]:
         name = _step_name(row)
         item = {"step": name, "outcome": _outcome(row), "whiteness": verdict,
                 "sentence": WHITENESS_SENTENCES[verdict], "excess": _fixed(row.get("lowband_excess"), 2),
-                "rmse": f"ankle {_fixed(row.get('rmse_ankle_deg'), 3)} deg, hip {_fixed(row.get('rmse_hip_deg'), 3)} deg",
+                "rmse": f"ankle {_fixed(row.get('rmse_ankle_deg'), 3)} deg, "
+                        f"hip {_fixed(row.get('rmse_hip_deg'), 3)} deg",
                 "figure": None}
         if png is not None:
             item["figure"] = _image(png, f"Step {name} of {source.label}: measured (thin black) and fitted (colour) "
@@ -410,7 +414,7 @@ def _events(source: FitSource) -> list[dict]:
         se = event.get("se_s")
         out.append({"kind": str(event.get("kind", "")).replace("_", " "), "time": _fixed(event.get("time_s"), 2),
                     "window": f"{_fixed(window[0], 1)} to {_fixed(window[1], 1)}",
-                    "se": "not timed (held at its schedule)" if se is None else _fixed(se, 3)})
+                    "se": "not timed (held at its schedule)" if se is None else _number(se, 2)})
     return out
 
 
@@ -425,15 +429,19 @@ def _model(source: FitSource, compare: list[FitSource]) -> dict:
     for s, aic, bic in zip(fits, aics, bics, strict=True):
         rows.append({"label": "this fit" if s is source else (s.folder.name if s.folder else s.label),
                      "passive": s.summary.get("passive", "linear"), "mode": s.summary.get("mode", ""),
-                     "fitted": f"{s.summary.get('steps_fitted', '–')} of {s.summary.get('steps', '–')}",
-                     "aic": _fixed(aic, 1) if aic is not None else "–", "bic": _fixed(bic, 1) if bic is not None else "–",
-                     "daic": "–" if aic is None or best is None else _fixed(aic - best, 1),
-                     "dbic": "–" if bic is None or best_bic is None else _fixed(bic - best_bic, 1),
+                     "fitted": f"{s.summary.get('steps_fitted', DASH)} of {s.summary.get('steps', DASH)}",
+                     "aic": _fixed(aic, 1) if aic is not None else DASH,
+                     "bic": _fixed(bic, 1) if bic is not None else DASH,
+                     "daic": DASH if aic is None or best is None else _fixed(aic - best, 1),
+                     "dbic": DASH if bic is None or best_bic is None else _fixed(bic - best_bic, 1),
                      "best": aic is not None and aic == best and len(fits) > 1})
-    return {"passive": summary.get("passive", "linear"), "mode": summary.get("mode", ""),
+    mode = summary.get("mode", "")
+    mode = {"whole-trial": "whole trial: one fit of every step together, the record continuous",
+            "per-step": "per step: each step fitted on its own"}.get(mode, mode or DASH)
+    return {"passive": summary.get("passive", "linear"), "mode": mode,
             "shared": ", ".join(summary.get("shared") or []) or "none",
-            "aic": _fixed(summary.get("aic"), 1) if summary.get("aic") is not None else "–",
-            "bic": _fixed(summary.get("bic"), 1) if summary.get("bic") is not None else "–",
+            "aic": _fixed(summary.get("aic"), 1) if summary.get("aic") is not None else DASH,
+            "bic": _fixed(summary.get("bic"), 1) if summary.get("bic") is not None else DASH,
             "seconds": _fixed(summary.get("seconds"), 1), "notes": list(summary.get("notes") or []),
             "rows": rows if len(fits) > 1 else []}
 
@@ -454,7 +462,7 @@ def _methods(source: FitSource, trial: dict | None, version: str) -> dict:
     numbers = {key: k + 1 for k, (key, _) in enumerate(refs)}
     recorded = ""
     if trial:
-        recorded = (f"The trial ({trial['samples']} samples at {trial['rate']} Hz, {trial['duration']} s, "
+        recorded = (f"The trial ({trial['samples']:,} samples at {trial['rate']} Hz, {trial['duration']} s, "
                     f"{trial['steps']} frequency steps) ")
     body = ""
     if table_key:
@@ -478,14 +486,17 @@ def _methods(source: FitSource, trial: dict | None, version: str) -> dict:
     text = (
         f"{recorded or 'The trial '}was fitted with dipfit {version} [{numbers['dipfit']}] to the closed-loop double "
         f"inverted pendulum model of Bonnet et al. [{numbers['paper']}]: a PD controller acting through the "
-        f"pseudoinverse of the head Jacobian, with {passive_words}{loop}. {body}The proportional and derivative gains and the passive "
+        f"pseudoinverse of the head Jacobian, with {passive_words}{loop}. {body}The proportional and derivative "
+        f"gains and the passive "
         f"stiffness and damping of ankle and hip were estimated by least squares on the joint angles (the paper's "
         f"eq. 4), {mode_words}, by multiple shooting with CasADi [{numbers['casadi']}] and Ipopt "
         f"[{numbers['ipopt']}]. Standard errors come from the Gauss-Newton covariance scaled by the residual "
-        f"variance and checked against the profile of the cost; an estimate was reported only where it was free of "
-        f"its bounds with a relative standard error of at most 50 %, and a step only where its residuals were white "
-        f"(residual power at the target's time scale at most {MAX_LOWBAND_EXCESS:g} times the noise's) and the model "
-        f"explained at least half of the angles' variance. {fitted} of {len(frame)} steps ({span}) were fitted.")
+        f"variance and checked against the profile of the cost. An estimate was taken as determined only where it "
+        f"was free of its bounds, with a relative standard error of at most 50 % and a cost close to quadratic "
+        f"around it (otherwise it is flagged at a bound or not identifiable), and a step's fit was accepted only "
+        f"where its residuals were white (residual power at the target's time scale at most "
+        f"{MAX_LOWBAND_EXCESS:g} times the noise's) and the model explained at least half of the angles' variance. "
+        f"{fitted} of {len(frame)} steps ({span}) were fitted.")
     return {"text": text, "references": [{"key": key, "number": numbers[key], "text": words} for key, words in refs]}
 
 
@@ -538,8 +549,20 @@ def render_fit(source: FitSource, *, compare: list[FitSource] = (), back: str | 
     return _environment().get_template("fit.html.j2").render(page=page)
 
 
-def _check_out(out: Path, *, folder: bool = False) -> None:
-    if not folder and out.is_dir():
+def check_out(out: Path) -> None:
+    """Refuse an ``--out`` that is a folder or lies in a folder that does not exist (before any work).
+
+    Parameters
+    ----------
+    out : Path
+        The HTML file to be written.
+
+    Raises
+    ------
+    ReportError
+        If so, naming the fix.
+    """
+    if out.is_dir():
         raise ReportError(f"--out {out}: is a folder; give the HTML file to write, e.g. {out / 'report.html'}")
     if not out.parent.is_dir():
         raise ReportError(f"--out {out}: its folder {out.parent} does not exist; create it or choose another --out")
@@ -571,7 +594,7 @@ def write_report(folder: str | Path, out: str | Path, *, trial: str | Path | Non
         another trial, or ``out`` is a folder or in a folder that does not exist.
     """
     out = Path(out)
-    _check_out(out)
+    check_out(out)
     source = read_fit_folder(folder, trial=trial)
     others = [read_fit_folder(other) for other in compare]
     own = _trial_key(source)
@@ -592,6 +615,17 @@ def detect(path: str | Path) -> str:
     """What ``dipfit report PATH`` was given: "trial" (a CSV), "fit" (a fit folder), "cohort"
     (``dipfit study cohort``'s folder) or "fits" (a folder of fit folders).
 
+    Parameters
+    ----------
+    path
+        What the command was given.
+
+    Returns
+    -------
+    str
+        One of "trial", "fit", "cohort", "fits". A folder holding any of a fit's files is "fit"
+        (and [`read_fit_folder`][dipfit.report.build.read_fit_folder] says what it lacks).
+
     Raises
     ------
     ReportError
@@ -605,8 +639,8 @@ def detect(path: str | Path) -> str:
                           "cohort's folder or a trial CSV")
     if not path.is_dir():
         raise ReportError(f"{path}: no such file or folder; give a fit folder, a cohort's folder or a trial CSV")
-    if all((path / name).is_file() for name in FIT_MARKERS):
-        return "fit"
+    if any((path / name).is_file() for name in (*FIT_MARKERS, "gains.png", "correlations.csv")):
+        return "fit"  # a fit folder, or a damaged one (read_fit_folder says what is missing)
     if (path / "cohort_gains.csv").is_file():
         return "cohort"
     if _fit_folders(path):
@@ -629,6 +663,16 @@ def _slug(text: str) -> str:
 def read_cohort(path: str | Path) -> list[FitSource]:
     """A cohort's members: ``dipfit study cohort``'s rows (``cohort_gains.csv``; each subject's
     trial in ``trials/`` where it is there) or each fit folder of a folder of them.
+
+    Parameters
+    ----------
+    path
+        The cohort's folder.
+
+    Returns
+    -------
+    list of FitSource
+        A member per subject, in the order of their names.
 
     Raises
     ------
@@ -674,7 +718,22 @@ def read_cohort(path: str | Path) -> list[FitSource]:
 
 
 def render_cohort(path: Path, members: list[FitSource], links: list[str]) -> str:
-    """The cohort's index page: a link to each subject's report and everyone's gains."""
+    """The cohort's index page: a link to each subject's report and everyone's gains.
+
+    Parameters
+    ----------
+    path : Path
+        The cohort's folder (its ``cohort.png`` is shown where there is one).
+    members : list of FitSource
+        Its subjects ([`read_cohort`][dipfit.report.build.read_cohort]).
+    links : list of str
+        Each member's page, relative to the index.
+
+    Returns
+    -------
+    str
+        The page.
+    """
     names = list(GAIN_NAMES)
     subjects, rows = [], []
     for member, link in zip(members, links, strict=True):
@@ -685,8 +744,8 @@ def render_cohort(path: Path, members: list[FitSource], links: list[str]) -> str
                          "flagged": flagged})
         for _, row in frame.iterrows():
             if not np.isfinite(pd.to_numeric(pd.Series([row.get("frequency_hz")]), errors="coerce").iloc[0]):
-                rows.append({"subject": member.label, "link": link, "step": "–", "outcome": str(row.get("status", "")),
-                             "cells": [{"value": "–", "flag": "failed", "words": "failed"} for _ in names]})
+                rows.append({"subject": member.label, "link": link, "step": DASH, "outcome": str(row.get("status", "")),
+                             "cells": [{"value": DASH, "flag": "failed", "words": "failed"} for _ in names]})
                 continue
             rows.append({"subject": member.label, "link": link, "step": _step_name(row), "outcome": _outcome(row),
                          "cells": [{"value": _number(row.get(n)), "flag": _flag(row, n),
@@ -698,7 +757,8 @@ def render_cohort(path: Path, members: list[FitSource], links: list[str]) -> str
         figure = _image(_png(path / "cohort.png"), "Every subject's gains against the target frequency: the mean and "
                                                    "SD across subjects per step, each subject's in grey.",
                         "The cohort's gains per step: mean ± SD across subjects; each subject in grey.")
-    page = {"title": f"dipfit cohort report: {path.resolve().name}", "folder": str(path), "subjects": subjects,
+    page = {"title": f"dipfit cohort report: {path.resolve().name}", "name": path.resolve().name,
+            "folder": str(path), "subjects": subjects,
             "rows": rows, "names": [{"name": n, "unit": UNITS[n.rsplit("_", 1)[0]]} for n in names],
             "figure": figure, "version": _version(),
             "flags": [FLAG_SENTENCES[f] for f in ("ok", "at_bound", "not_identifiable", "failed")],
@@ -709,6 +769,13 @@ def render_cohort(path: Path, members: list[FitSource], links: list[str]) -> str
 def write_cohort(path: str | Path, out: str | Path | None = None) -> Path:
     """Write a cohort's reports into the folder ``out`` (default ``PATH/report``): ``index.html``
     and a page per subject, all or nothing ([`output_folder`][dipfit.io.outputs.output_folder]).
+
+    Parameters
+    ----------
+    path
+        The cohort: ``dipfit study cohort``'s ``--out``, or a folder of fit folders.
+    out
+        The folder of pages (default ``path/report``).
 
     Returns
     -------

@@ -46,7 +46,18 @@ WHITENESS_SENTENCES = {
 
 
 def outcome_sentence(outcome: str) -> str:
-    """The sentence of an ``outcome`` value ("converged", "rejected: ...", "failed: ...")."""
+    """The sentence of an ``outcome`` value.
+
+    Parameters
+    ----------
+    outcome : str
+        "converged", "rejected: ..." or "failed: ..." (gains.csv's ``outcome``).
+
+    Returns
+    -------
+    str
+        Its sentence from ``OUTCOME_SENTENCES`` (any "failed: ..." gets the failed one).
+    """
     text = str(outcome)
     if text in OUTCOME_SENTENCES:
         return OUTCOME_SENTENCES[text]
