@@ -21,7 +21,7 @@ import pytest
 
 import dipfit
 from dipfit.cli import main
-from dipfit.controller import GAIN_NAMES
+from dipfit.controller import GAIN_NAMES, ClosedLoop, Gains
 from dipfit.fitting import fit
 from dipfit.report import detect, write_cohort, write_report
 from dipfit.report.words import FLAG_SENTENCES, GAINS_COLUMNS, REFERENCES
@@ -29,6 +29,8 @@ from dipfit.studies.cohort import make_synthetic_cohort
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 PAPER_TITLE = "A robotic closed-loop scheme to model human postural coordination"
+#: Gains given as the truth of a saved fit (any: the report draws and tables what it is given).
+TRUTH = Gains(kp=(3000.0, 2200.0), kd=(600.0, 800.0), stiffness=(1000.0, 290.0), damping=(60.0, 28.0))
 
 
 class Page(HTMLParser):
@@ -230,7 +232,7 @@ def cohorts(fitted, tmp_path_factory) -> tuple[Path, Path]:
     root = tmp_path_factory.mktemp("cohorts")
     fits = root / "fits-folder"
     shutil.copytree(folder, fits / "subject_a")
-    table.save(fits / "subject_b", subject="synthetic-b")
+    table.save(fits / "subject_b", subject="synthetic-b", truth=TRUTH)
     cohort = root / "cohort"
     (cohort / "trials").mkdir(parents=True)
     shutil.copy(trial, cohort / "trials" / trial.name)
@@ -261,6 +263,77 @@ def test_a_cohort_gets_an_index_linking_each_subject_and_everyones_gains(cohorts
         # everyone's gains: a row per subject and step
         assert page.text.count("0.20 Hz") == page.text.count("0.50 Hz") == 2
         _check_page(page, text) if page.all("img") else None
+
+
+def test_a_truth_given_to_save_is_drawn_and_tabled(cohorts, tmp_path):
+    fits, _ = cohorts
+    summary = json.loads((fits / "subject_b" / "summary.json").read_text())
+    assert summary["subject"] == "synthetic-b" and summary["truth"] == TRUTH.to_dict()
+    page = Page(write_report(fits / "subject_b", tmp_path / "b.html").read_text(encoding="utf-8"))
+    assert [attrs for name, attrs in page.tags if name == "tr" and attrs.get("class") == "truth"]
+    assert "the generating gains 3000 2200 600 800 1000 290 60 28" in page.text
+    assert "dashed lines the truth" in page.all("img")[1]["alt"]
+
+
+def test_a_trial_that_sweeps_back_down_shows_its_hysteresis(fitted, tmp_path, dip):
+    """The analysis of an up-and-down trial names the transition each way (the paper's Fig. 13
+    in one trial), as the trial's analysis computes it."""
+    from dipfit.analysis import analyze
+    from dipfit.io import read_trial, write_trial
+    from dipfit.protocols import stepped
+    from dipfit.report.build import read_fit_folder, render_fit
+    from dipfit.simulation import simulate
+
+    _, _, folder, _ = fitted
+    run = simulate(ClosedLoop(dip), stepped((0.1, 0.2, 0.3, 0.4, 0.5, 0.6), periods=3, direction="up-down"))
+    subject = {"id": "sweeper", "mass_kg": 75.0, "height_m": 1.8, "foot_length_m": 0.2}
+    path = write_trial(tmp_path / "sweep.csv", run.to_dataframe(), subject=subject, sampling_rate=100.0,
+                       source="SYNTHETIC up-down sweep (tests)")
+    transitions = analyze(read_trial(path)).transitions
+    assert transitions["up"] is not None and transitions["down"] is not None
+    page = Page(render_fit(read_fit_folder(folder, trial=path)))
+    assert "Hysteresis" in [title for _, title in page.headings]
+    assert f"on the way up: {transitions['up']:.3f} Hz" in page.text
+    assert f"on the way down: {transitions['down']:.3f} Hz" in page.text
+    assert "0.30 Hz (down, visit 2)" in page.text  # the per-step table names each visit's direction
+
+
+def test_fit_options_apply_to_a_trial_only_and_a_bad_out_is_refused_before_the_fit(fitted, tmp_path, capsys):
+    trial, _, folder, _ = fitted
+    assert main(["report", str(folder), "--no-saturation"]) == 2
+    assert "fit options apply when the report is given a trial" in capsys.readouterr().err
+    assert main(["report", str(trial), "--out", str(tmp_path / "nowhere" / "x.html")]) == 2
+    assert "does not exist" in capsys.readouterr().err  # at once: no fit was run
+
+
+@pytest.mark.slow
+def test_a_trial_is_fitted_and_reported_in_one_command(fitted, tmp_path, capsys):
+    trial, table, _, _ = fitted
+    out = tmp_path / "t.html"
+    assert main(["report", str(trial), "--out", str(out), "--no-saturation"]) == 0
+    assert f"wrote {out}: {len(table)} of {len(table)} steps fitted" in capsys.readouterr().out
+    text = out.read_text(encoding="utf-8")
+    _check_page(Page(text), text)
+    assert sorted(os.listdir(tmp_path)) == ["t.html"]
+
+
+@pytest.mark.slow
+def test_the_demo_fit_reports_with_its_truth_and_take_over(tmp_path):
+    """The demo's fit (the shipped synthetic subject, 12 steps with the take-over) reported: its
+    truth tabled, its take-over event timed with a standard error, every step's figure drawn."""
+    from dipfit import datasets
+    from dipfit.io import read_trial
+    from dipfit.jobs import run_fit
+
+    trial = read_trial(datasets.path("reference_subject.csv"))
+    (tmp_path / "fit").mkdir()
+    table = run_fit(trial, tmp_path / "fit", truth=datasets.reference_truth())
+    text = write_report(tmp_path / "fit", tmp_path / "demo.html").read_text(encoding="utf-8")
+    page = Page(text)
+    _check_page(page, text)
+    assert len(page.all("img")) == 2 + len(table) == 14
+    assert "Take-over events" in [title for _, title in page.headings]
+    assert "the generating gains 3500 2600 520 680 1000 260 60 24" in page.text
 
 
 def test_the_analysis_figure_names_the_subject(fitted):
