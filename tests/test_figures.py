@@ -2,6 +2,7 @@
 failed fits named on the fit figure, and decimated lines that keep every extreme."""
 
 import re
+from pathlib import Path
 
 import matplotlib
 import numpy as np
@@ -186,3 +187,23 @@ def test_importing_the_figures_leaves_matplotlibs_backend_alone(tmp_path):
                             env={**os.environ, "MPLBACKEND": "svg"})
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip().lower() == "svg"
+
+
+def test_every_figure_of_a_simulation_names_the_subject_given(dip, tmp_path):
+    """The figures a simulation writes carry the subject's id in their titles where one is given
+    (a --subject file's id), beside the body in words."""
+    from dipfit.simulation import write_simulation_files
+
+    class Recorder:
+        def __init__(self):
+            self.calls = []
+
+        def draw(self, path, figure, *args, **options):
+            self.calls.append((Path(path).name, options))
+
+    result = simulate(ClosedLoop(dip), stepped((0.3,), periods=2))
+    figures = Recorder()
+    write_simulation_files(result, tmp_path, figures=figures, subject="s01")
+    assert {name for name, _ in figures.calls} == {"timeseries.png", "steps.png"}
+    for name, options in figures.calls:
+        assert "s01 (paper's subject)" in options["title"], name

@@ -186,11 +186,12 @@ def _simulate_command(args: argparse.Namespace) -> int:
 
 
 def _simulate(args: argparse.Namespace, figures) -> int:
-    from dipfit.io.files import load_gains, load_subject
+    from dipfit.io.files import load_gains, read_subject
     from dipfit.io.outputs import output_folder
     from dipfit.jobs import run_simulation
 
-    body = load_subject(args.subject) if args.subject else Body.paper_subject()
+    subject = read_subject(args.subject) if args.subject else None
+    body = subject.body if subject is not None else Body.paper_subject()
     gains = load_gains(args.gains) if args.gains else None
     options = {}
     if args.amplitude is not None:
@@ -217,7 +218,8 @@ def _simulate(args: argparse.Namespace, figures) -> int:
     with output_folder(args.out, inputs=inputs, produces=produces) as staging:
         summary = run_simulation(body, staging, protocol=args.protocol, gains=gains,
                                  saturation=not args.no_saturation, strategy=args.strategy, bos=args.bos,
-                                 passive=args.passive, protocol_options=options, figures=figures)
+                                 passive=args.passive, protocol_options=options, figures=figures,
+                                 subject=str(subject.entry.get("id") or "") if subject is not None else "")
     _print_summary(summary, args.out)
     return 0
 

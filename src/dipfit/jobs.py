@@ -41,6 +41,7 @@ def run_simulation(
     protocol_options: dict | None = None,
     loop: ClosedLoop | None = None,
     figures: Figures | None = None,
+    subject: str = "",
 ) -> dict:
     """Simulate, write ``trajectory.csv``, ``steps.csv`` (stepped), ``summary.json`` and figures
     (the writer of [`SimulationResult.save`][dipfit.simulation.SimulationResult.save]).
@@ -78,6 +79,8 @@ def run_simulation(
         before its imports (``dipfit.parallel``), which draw them while the
         tables are written; closed (every figure written) before this returns. Default: drawn
         in this process. The files are the same.
+    subject : str, optional
+        The subject's id, named in the figures' titles.
 
     Returns
     -------
@@ -105,7 +108,7 @@ def run_simulation(
             return simulate(loop, protocol_by_name(opposite, **options))
     with figures or Figures(parallel=False) as figures:
         # The writer SimulationResult.save uses: the same files.
-        return write_simulation_files(run, out, reverse=reverse, figures=figures)
+        return write_simulation_files(run, out, reverse=reverse, figures=figures, subject=subject)
 
 
 def run_demo(out: str | Path, *, progress: Progress | None = None) -> dict[str, dict]:
@@ -163,7 +166,9 @@ def run_demo(out: str | Path, *, progress: Progress | None = None) -> dict[str, 
         folder = out / name
         folder.mkdir(parents=True, exist_ok=True)
         loop = ClosedLoop(dip, gains, saturation=options["saturation"])
-        summaries[name] = run_simulation(trial.body, folder, loop=loop, gains=gains, **options)
+        # the fitted model is the subject's; the others are the same body with the default gains
+        summaries[name] = run_simulation(trial.body, folder, loop=loop, gains=gains,
+                                         subject=subject_id(trial) if name == "fitted-model" else "", **options)
     return summaries
 
 

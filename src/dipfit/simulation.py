@@ -576,8 +576,9 @@ def _who(body) -> str:
     return f"{body.mass:.1f} kg, {body.height:.2f} m body"
 
 
-def _run_words(saturation: bool, strategy: str, body) -> str:
-    """A run in words for the figures' titles: the saturation and, where it acts, the strategy."""
+def _run_words(saturation: bool, strategy: str, body, subject: str = "") -> str:
+    """A run in words for the figures' titles: whose body (the subject's id where given), the
+    saturation and, where it acts, the strategy."""
     strategies = {"takeover": "the hip takes over", "paper-clamp": "the ankle torque clamped (the paper's)",
                   "paper-hip": "the hip compensates (the paper's)", "none": ""}
     if not saturation:
@@ -585,10 +586,12 @@ def _run_words(saturation: bool, strategy: str, body) -> str:
     else:
         how = strategies.get(strategy, f"{strategy.replace('_', ' ')} strategy")
         words = "with the ankle saturation" + (f", {how}" if how else "")
-    return f"{_who(body)}, {words}"
+    who = f"{subject} ({_who(body)})" if subject else _who(body)
+    return f"{who}, {words}"
 
 
-def write_simulation_files(result: SimulationResult, out: str | Path, *, reverse=None, figures=None) -> dict:
+def write_simulation_files(result: SimulationResult, out: str | Path, *, reverse=None, figures=None,
+                           subject: str = "") -> dict:
     """Write ``trajectory.csv``, ``steps.csv`` (stepped), ``summary.json`` and the figures of a run
     into ``out``: the one writer of ``dipfit simulate`` and
     [`SimulationResult.save`][dipfit.simulation.SimulationResult.save].
@@ -613,6 +616,9 @@ def write_simulation_files(result: SimulationResult, out: str | Path, *, reverse
         (``dipfit._drawing.Figures``, whose forked workers ``dipfit simulate`` starts before its
         imports; the caller closes it). Default: each drawn at once in this process. The files
         are the same.
+    subject : str, optional
+        The subject's id (a ``--subject`` file's ``id``), named in every figure's title beside
+        the body; default none (the body in words alone).
 
     Returns
     -------
@@ -640,7 +646,7 @@ def write_simulation_files(result: SimulationResult, out: str | Path, *, reverse
     # The figure workers read a result's fields as data; the loop (CasADi functions) stays here.
     drawn = replace(result, loop=None)
     strategy = loop.to_dict()["strategy"].name  # the one asked for ("none" is the loop's with the saturation off)
-    label = _run_words(result.saturation, strategy, body) + (
+    label = _run_words(result.saturation, strategy, body, subject) + (
         "" if loop.passive.linear else f", {loop.passive_name} passive joints")
     phase = abs(relative_phase(result.q[:, 0], result.q[:, 1]))  # |relative phase| [deg], for both figures
     if protocol == "stepped":
@@ -684,7 +690,7 @@ def write_simulation_files(result: SimulationResult, out: str | Path, *, reverse
             up, down = (drawn, replace(reverse, loop=None))[:: 1 if protocol == "chirp-up" else -1]
             f_up, f_down = (transition, other) if protocol == "chirp-up" else (other, transition)
             figures.draw(out / "hysteresis.png", "hysteresis_figure", up, down, transitions=(f_up, f_down),
-                         subject=_who(body))
+                         subject=f"{subject} ({_who(body)})" if subject else _who(body))
             summary.update({"transition_up_hz": f_up, "transition_down_hz": f_down,
                             "hysteresis_width_hz": hysteresis_width(f_up, f_down)})
         summary["chirp_duration_s"] = result.protocol.duration

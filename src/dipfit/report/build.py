@@ -706,8 +706,14 @@ def read_cohort(path: str | Path) -> list[FitSource]:
             except DipfitError:
                 facts = None
         fitted = int(sum(_is_true(v) for v in rows.get("success", [])))
+        record = path / "fits" / f"{stem}.done.json"  # the fit's completion record: its saturation setting
+        try:
+            saturation = json.loads(record.read_text(encoding="utf-8")).get("saturation")
+        except (OSError, ValueError, AttributeError):
+            saturation = None
         summary = {"subject": label, "trial": facts, "steps": len(rows), "steps_fitted": fitted,
-                   "mode": "", "passive": "linear", "takeover_events": None}
+                   "mode": "", "passive": "linear", "takeover_events": None,
+                   "saturation": saturation if isinstance(saturation, bool) else None}
         source = FitSource(label, rows, summary, folder=None, trial_path=trial if facts else None)
         source.notes.append("A cohort keeps each subject's gains, not the fitted angles: fit the subject with "
                             "dipfit fit for the per-step figures, the model's AIC and the take-over events.")

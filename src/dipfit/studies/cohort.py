@@ -323,6 +323,7 @@ def study_cohort(out: str | Path, *, trials: str | Path | None = None, quick: bo
         for _, subject in ok.groupby("subject"):
             ax.plot(subject.frequency_hz, subject[name], color="0.7", lw=0.7, zorder=0)
         ax.set_title(name, loc="left")
+        ax.set_ylabel(f"{name} [{'N m/rad' if name.startswith(('kp', 'stiffness')) else 'N m s/rad'}]")
         ax.grid(alpha=0.3)
     for ax in axes[1]:
         ax.set_xlabel("target frequency [Hz]")
