@@ -101,9 +101,7 @@ def _check_page(page: Page, text: str) -> None:
     levels = [level for level, _ in page.headings]
     assert levels.count(1) == 1 and levels[0] == 1
     assert all(b - a <= 1 for a, b in itertools.pairwise(levels)), page.headings
-    images = page.all("img")
-    assert images
-    for image in images:
+    for image in page.all("img"):  # (how many each page has is the caller's to check)
         assert len(image.get("alt", "").strip()) > 20, image.get("alt")
         assert image["src"].startswith("data:image/png;base64,")
         assert _png_is_drawn(base64.b64decode(image["src"].split(",", 1)[1]))
@@ -237,8 +235,10 @@ def cohorts(fitted, tmp_path_factory) -> tuple[Path, Path]:
     (cohort / "trials").mkdir(parents=True)
     shutil.copy(trial, cohort / "trials" / trial.name)
     shutil.copy(trial.with_suffix(".json"), cohort / "trials" / trial.with_suffix(".json").name)
+    unreadable = pd.DataFrame([{"frequency_hz": np.nan, "status": "Unreadable", "success": False,
+                                "message": "subject_10.csv: no such file; check the path"}])
     rows = pd.concat([table.to_dataframe().assign(subject=trial.stem),
-                      table.to_dataframe().assign(subject="subject_09")])
+                      table.to_dataframe().assign(subject="subject_09"), unreadable.assign(subject="subject_10")])
     rows.insert(0, "subject", rows.pop("subject"))
     rows.to_csv(cohort / "cohort_gains.csv", index=False)
     return fits, cohort
@@ -247,7 +247,8 @@ def cohorts(fitted, tmp_path_factory) -> tuple[Path, Path]:
 def test_a_cohort_gets_an_index_linking_each_subject_and_everyones_gains(cohorts, capsys):
     fits, cohort = cohorts
     assert detect(fits) == "fits" and detect(cohort) == "cohort"
-    for path, subjects in ((fits, ("synthetic-00", "synthetic-b")), (cohort, ("synthetic-00", "subject_09"))):
+    for path, subjects in ((fits, ("synthetic-00", "synthetic-b")),
+                           (cohort, ("synthetic-00", "subject_09", "subject_10"))):
         assert main(["report", str(path)]) == 0
         index = path / "report" / "index.html"
         assert f"wrote {index}" in capsys.readouterr().out
@@ -260,9 +261,12 @@ def test_a_cohort_gets_an_index_linking_each_subject_and_everyones_gains(cohorts
             member = (index.parent / link).read_text(encoding="utf-8")
             _check_page(Page(member), member)
             assert 'href="index.html"' in member
-        # everyone's gains: a row per subject and step
+            # a fitted member's gains are drawn; one whose trial could not be read has no figure
+            assert bool(Page(member).all("img")) == ("subject_10" not in link)
+        # everyone's gains: a row per subject and step; a trial that could not be read says why
         assert page.text.count("0.20 Hz") == page.text.count("0.50 Hz") == 2
-        _check_page(page, text) if page.all("img") else None
+        assert ("Unreadable: subject_10.csv: no such file" in page.text) == (path == cohort)
+        _check_page(page, text)
 
 
 def test_a_truth_given_to_save_is_drawn_and_tabled(cohorts, tmp_path):

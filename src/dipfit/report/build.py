@@ -242,7 +242,10 @@ def _flag(row, name: str) -> str:
 
 
 def _step_name(row) -> str:
-    text = f"{float(row['frequency_hz']):.2f} Hz"
+    frequency = pd.to_numeric(pd.Series([row.get("frequency_hz")]), errors="coerce").iloc[0]
+    if not np.isfinite(frequency):  # a cohort's record of a trial that could not be read
+        return "no step"
+    text = f"{frequency:.2f} Hz"
     direction = row.get("direction")
     if isinstance(direction, str):
         text += f" ({direction}, visit {int(row.get('visit', 1))})"
@@ -750,7 +753,8 @@ def render_cohort(path: Path, members: list[FitSource], links: list[str]) -> str
                          "flagged": flagged})
         for _, row in frame.iterrows():
             if not np.isfinite(pd.to_numeric(pd.Series([row.get("frequency_hz")]), errors="coerce").iloc[0]):
-                rows.append({"subject": member.label, "link": link, "step": DASH, "outcome": str(row.get("status", "")),
+                rows.append({"subject": member.label, "link": link, "step": "no step",
+                             "outcome": f"{row.get('status', '')}: {row.get('message', '')}",
                              "cells": [{"value": DASH, "flag": "failed", "words": "failed"} for _ in names]})
                 continue
             rows.append({"subject": member.label, "link": link, "step": _step_name(row), "outcome": _outcome(row),
