@@ -548,6 +548,7 @@ def render_fit(source: FitSource, *, compare: list[FitSource] = (), back: str | 
         "methods": _methods(source, trial, version), "dictionary": _dictionary(), "notes": source.notes,
         "back": back, "folder": str(source.folder) if source.folder else "",
         "takeover": source.summary.get("takeover_events") is not None,
+        "saturation": source.summary.get("saturation"),
     }
     return _environment().get_template("fit.html.j2").render(page=page)
 
