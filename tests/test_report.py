@@ -169,6 +169,8 @@ def test_a_gain_table_reports_itself_as_its_saved_folder_does(fitted, tmp_path):
     assert [h for h in mine.headings] == [h for h in theirs.headings]
     assert len(mine.all("img")) == len(theirs.all("img"))
     assert sorted(os.listdir(tmp_path)) == ["table.html"]  # the fit's files went to a temporary folder
+    assert "dipfit-report-" not in path.read_text(encoding="utf-8")  # ... which the page does not name
+    assert "Fit folder:" in report.read_text(encoding="utf-8")  # a kept folder is named
 
 
 def test_the_command_reports_a_fit_and_compares_fits_of_the_same_trial(fitted, cohorts, tmp_path, capsys):

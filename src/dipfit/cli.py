@@ -369,7 +369,7 @@ def _report_command(args: argparse.Namespace) -> int:
             table = run_fit(trial, folder, saturation=not args.no_saturation, frequencies=args.steps,
                             mode=args.mode, options=FitOptions(starts=args.starts, jobs=max(args.jobs, 1)),
                             passive=args.passive, progress=progress)
-        write_report(folder, out, compare=args.compare or ())
+        write_report(folder, out, compare=args.compare or (), kept=False)
     print(f"wrote {out}: {sum(r.success for r in table.results)} of {len(table.results)} steps fitted")
     return 1 if table.all_failed else 0
 

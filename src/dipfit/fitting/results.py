@@ -482,7 +482,7 @@ class GainTable:
 
         with tempfile.TemporaryDirectory(prefix="dipfit-report-") as folder:
             self.save(Path(folder) / "fit", truth=truth, subject=subject)
-            return write_report(Path(folder) / "fit", path, compare=compare)
+            return write_report(Path(folder) / "fit", path, compare=compare, kept=False)
 
     def to_dataframe(self) -> pd.DataFrame:
         """The table of ``gains.csv``.

@@ -18,7 +18,7 @@ import math
 import re
 import struct
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -572,7 +572,8 @@ def check_out(out: Path) -> None:
         raise ReportError(f"--out {out}: its folder {out.parent} does not exist; create it or choose another --out")
 
 
-def write_report(folder: str | Path, out: str | Path, *, trial: str | Path | None = None, compare=()) -> Path:
+def write_report(folder: str | Path, out: str | Path, *, trial: str | Path | None = None, compare=(),
+                 kept: bool = True) -> Path:
     """Write the report of a fit folder: one self-contained HTML file, whole or not at all.
 
     Parameters
@@ -585,6 +586,9 @@ def write_report(folder: str | Path, out: str | Path, *, trial: str | Path | Non
         The trial to analyse (default the one the fit recorded, if it is still there).
     compare : sequence of paths
         Other fit folders of the same trial, whose AIC and BIC the model choice sets beside.
+    kept : bool
+        Whether ``folder`` stays after the report (default True); a temporary fit folder
+        (a trial fitted for its report) is not named on the page.
 
     Returns
     -------
@@ -606,6 +610,8 @@ def write_report(folder: str | Path, out: str | Path, *, trial: str | Path | Non
         theirs = _trial_key(other)
         if own and theirs and own != theirs:
             raise ReportError(f"{other.folder}: a fit of {theirs}, not of {own}; compare fits of the same trial")
+    if not kept:
+        source = replace(source, folder=None)
     return write_atomic(out, render_fit(source, compare=others))
 
 
