@@ -217,6 +217,8 @@ STAGES = (
     ("dipfit.analysis",),
     ("dipfit.records", "dipfit.io"),
     ("dipfit.fitting",),
+    # Predicted standard errors and optimal protocols: the fit's sensitivities on a simulated twin.
+    ("dipfit.design",),
     ("dipfit.studies",),
     ("dipfit.plots", "dipfit.cli", "dipfit.jobs", "dipfit.__main__"),
 )

@@ -16,6 +16,7 @@ __all__ = [
     "ControllerError",
     "DataError",
     "DataWarning",
+    "DesignError",
     "DipfitError",
     "DipfitWarning",
     "FitError",
@@ -49,6 +50,11 @@ class ProtocolError(DipfitError, ValueError):
 
 class FitError(DipfitError, ValueError):
     """A fit that cannot be set up as asked (a step too short, unknown parameters, ...)."""
+
+
+class DesignError(DipfitError, ValueError):
+    """An experiment design that cannot be computed as asked (a twin that falls, an unknown
+    criterion, a budget no safe step fits in, ...); the message names the problem and the fix."""
 
 
 class CommandError(DipfitError, ValueError):

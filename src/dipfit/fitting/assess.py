@@ -62,28 +62,9 @@ def assess_solution(problem: Problem, solved: Solved, seconds: float, starts: in
     schedule = problem.schedule_of(solved.w) if finite else problem.schedule
     if schedule is not None:
         problem.set_schedule(schedule)
-    jac_rows, residuals, fits = [], [], []
-    for b, record in enumerate(problem.records):
-        nodes = problem.nodes_of(solved.w, b)
-        steps = range(problem.step_offsets[b], problem.step_offsets[b] + len(record.steps))
-        s_record = s_all[list(steps)]
-        jac = np.zeros((2 * record.n, n_unknowns))
-        if finite:
-            mine = [e for e, spec in enumerate(problem.events) if spec.record == b]
-            local = nlp.sensitivity(problem.loop, record, problem.inputs[b], nodes, s_record, tuple(p_ref),
-                                    events=tuple(problem.events[e] for e in mine),
-                                    u=tuple(solved.w[lay.events[e]] for e in mine))
-            jac[:, nlp.NX * b : nlp.NX * (b + 1)] = local[:, : nlp.NX]
-            for kk, k in enumerate(steps):
-                for j in range(npar):  # d/dp = d/ds / p_ref; shared entries sum over the steps
-                    jac[:, n_x0 + lay.params[k, j]] += local[:, nlp.NX + npar * kk + j] / p_ref[j]
-            for c, e in enumerate(mine):  # d/dt_e = d/du / window length
-                column = nlp.NX + npar * len(record.steps) + c
-                jac[:, n_x0 + lay.events[e]] = local[:, column] / problem.events[e].length
-        jac_rows.append(jac)
-        residuals.append((nodes[0:2].T - record.q).ravel())
-        fits.append((record, nodes))
-    jacobian, residual = np.vstack(jac_rows), np.concatenate(residuals)
+    jacobian, residuals, node_list = unknowns_jacobian(problem, solved.w, finite=finite)
+    fits = list(zip(problem.records, node_list, strict=True))
+    residual = np.concatenate(residuals)
     # Each angle's own noise level, coloured by the recording's low-pass: its effective variance.
     weights, colouring = [], []
     for r, (record, _) in zip(residuals, fits, strict=True):
@@ -184,6 +165,71 @@ def assess_solution(problem: Problem, solved: Solved, seconds: float, starts: in
                 shared=tuple(names[j] for j in problem.shared), event_se_s=event_se,
             ))
     return results
+
+
+def unknowns_jacobian(problem: Problem, w: np.ndarray, *, finite: bool = True
+                      ) -> tuple[np.ndarray, list[np.ndarray], list[np.ndarray]]:
+    """(Jacobian, residuals per record, nodes per record) of a problem's fitted angles at ``w``.
+
+    The Jacobian (n_obs, n_unknowns) holds d(fitted angles)/d(unknowns), the rows every
+    record's samples (ankle, then hip angle, sample by sample), the columns each record's initial
+    state (4), then the parameter entries of ``w`` in SI units (a shared entry sums over its
+    steps) and each timed event's time [s]: the single-shooting sensitivity along the nodes of
+    ``w`` ([`nlp.sensitivity`][dipfit.fitting.nlp.sensitivity]). The fit's covariance and
+    [`dipfit.design`][dipfit.design]'s predicted one both start from it. The problem's schedule
+    is what the event entries move (``problem.set_schedule`` first where ``w`` moved them).
+
+    Parameters
+    ----------
+    problem : Problem
+        The NLP as set up.
+    w : numpy.ndarray (problem.layout.size,)
+        A point of its decision vector (a solution, or the truth and its states).
+    finite : bool
+        False for a ``w`` that is not finite: the Jacobian is then left zero.
+
+    Returns
+    -------
+    jacobian : numpy.ndarray (n_obs, n_unknowns)
+        The sensitivity of the angles [rad] to the unknowns.
+    residuals : list of numpy.ndarray (2 n,)
+        Per record, the nodes' angles minus the measured ones [rad].
+    nodes : list of numpy.ndarray (4, n)
+        Per record, the node states of ``w``.
+    """
+    lay, p_ref = problem.layout, problem.p_ref
+    npar = len(p_ref)
+    s_all = problem.params_of(w)
+    n_x0 = nlp.NX * len(problem.records)
+    n_unknowns = n_x0 + lay.n_unknown_params
+    jac_rows, residuals, node_list = [], [], []
+    for b, record in enumerate(problem.records):
+        nodes = problem.nodes_of(w, b)
+        steps = range(problem.step_offsets[b], problem.step_offsets[b] + len(record.steps))
+        s_record = s_all[list(steps)]
+        jac = np.zeros((2 * record.n, n_unknowns))
+        if finite:
+            mine = [e for e, spec in enumerate(problem.events) if spec.record == b]
+            local = nlp.sensitivity(problem.loop, record, problem.inputs[b], nodes, s_record, tuple(p_ref),
+                                    events=tuple(problem.events[e] for e in mine),
+                                    u=tuple(w[lay.events[e]] for e in mine))
+            jac[:, nlp.NX * b : nlp.NX * (b + 1)] = local[:, : nlp.NX]
+            # d/dp = d/ds / p_ref; shared entries sum over the steps.
+            targets = n_x0 + lay.params[list(steps)].ravel()
+            sources = nlp.NX + np.arange(npar * len(record.steps))
+            if np.unique(targets).size == targets.size:  # nothing shared: one gather of the columns
+                jac[:, targets] = local[:, sources] / np.tile(p_ref, len(record.steps))
+            else:
+                for kk, k in enumerate(steps):
+                    for j in range(npar):
+                        jac[:, n_x0 + lay.params[k, j]] += local[:, nlp.NX + npar * kk + j] / p_ref[j]
+            for c, e in enumerate(mine):  # d/dt_e = d/du / window length
+                column = nlp.NX + npar * len(record.steps) + c
+                jac[:, n_x0 + lay.events[e]] = local[:, column] / problem.events[e].length
+        jac_rows.append(jac)
+        residuals.append((nodes[0:2].T - record.q).ravel())
+        node_list.append(nodes)
+    return (jac_rows[0] if len(jac_rows) == 1 else np.vstack(jac_rows)), residuals, node_list
 
 
 def _unstable_discretisation(problem: Problem, b: int, nodes: np.ndarray, sel: np.ndarray, estimate: np.ndarray):

@@ -100,7 +100,8 @@ FD_STEP = 0.1
 
 
 def covariance(jacobian: np.ndarray, residual: np.ndarray, free: np.ndarray, *,
-               noise_variance: np.ndarray | None = None) -> tuple[np.ndarray, float, np.ndarray]:
+               noise_variance: np.ndarray | None = None,
+               noisy_jacobian: np.ndarray | None = None) -> tuple[np.ndarray, float, np.ndarray]:
     """(covariance of all unknowns, sigma^2, undetermined mask) from the sensitivity.
 
     Without ``noise_variance``: the Gauss-Newton covariance ``sigma^2 (J^T J)^-1`` of white noise
@@ -120,6 +121,11 @@ def covariance(jacobian: np.ndarray, residual: np.ndarray, free: np.ndarray, *,
     noise_variance : array (n_obs,), optional
         The noise's effective variance at each observation [rad^2]: its power density at the
         motion's frequencies times the sampling rate over two.
+    noisy_jacobian : array (n_obs, n_unknowns), optional
+        Instead of ``noise_variance``, a matrix ``G`` with ``G^T G = J^T Sigma J`` for a noise
+        covariance ``Sigma`` that need not be diagonal (``G = Sigma^(1/2) J``, or the Jacobian
+        passed through the noise's filter: [`dipfit.design`][dipfit.design]); the sandwich is
+        then ``(J^T J)^-1 G^T G (J^T J)^-1``.
 
     Returns
     -------
@@ -147,8 +153,14 @@ def covariance(jacobian: np.ndarray, residual: np.ndarray, free: np.ndarray, *,
     loading = np.abs(vectors[:, null]).max(axis=1) if null.any() else np.zeros(k)
     bad = loading > NULL_LOADING
     inverse = (vectors[:, ~null] / values[~null]) @ vectors[:, ~null].T
-    if noise_variance is None:
+    if noisy_jacobian is not None:
+        weighted = (noisy_jacobian if free.all() else noisy_jacobian[:, free]) / scale
+        cov_free = inverse @ (weighted.T @ weighted) @ inverse / np.outer(scale, scale)
+    elif noise_variance is None:
         cov_free = sigma2 * inverse / np.outer(scale, scale)
+    elif np.all(np.asarray(noise_variance) == np.asarray(noise_variance).flat[0]):
+        # One variance at every observation: the sandwich is that variance times the inverse.
+        cov_free = float(np.asarray(noise_variance).flat[0]) * inverse / np.outer(scale, scale)
     else:
         weighted = js * np.sqrt(np.asarray(noise_variance, float))[:, None]
         cov_free = inverse @ (weighted.T @ weighted) @ inverse / np.outer(scale, scale)

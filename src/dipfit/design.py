@@ -1,0 +1,720 @@
+"""Plan an experiment before anyone is recorded: the standard errors a protocol will give, and the
+protocol that makes them smallest.
+
+A fit's covariance comes from the sensitivity of the fitted angles to the unknowns (the initial
+state, the gains of each step, the take-over event times:
+[`unknowns_jacobian`][dipfit.fitting.assess.unknowns_jacobian]) and the noise. Here the same
+sensitivity is evaluated on the subject's noise-free twin: the protocol is simulated with the
+subject's gains, cut into the steps the fit would cut, set up as the fit's own NLP (the same
+loop, schedule, layout and timed events), and its Jacobian evaluated at the truth. With the
+noise's covariance ``Sigma`` the fit's least-squares estimate has the covariance
+
+    C = (J^T J)^-1 J^T Sigma J (J^T J)^-1
+
+([`covariance`][dipfit.fitting.statistics.covariance], the fit's formula): ``Sigma = sigma^2 I``
+for white noise, ``sigma^2 F F^T`` for white noise passed through the motion capture's zero-phase
+low-pass ``F`` (the Jacobian is passed through the same filter: ``J^T Sigma J = sigma^2 (F J)^T
+(F J)``, exact away from the record's ends where the filter's impulse response is symmetric).
+
+- [`predict`][dipfit.design.predict]: the predicted standard errors of a protocol, per step of
+  the whole-trial fit (shared parameters and the take-over event times included) or of per-step
+  fits, with the fit's flags: a parameter on a direction the data do not determine (the eigenvalue
+  test of [`covariance`][dipfit.fitting.statistics.covariance], ``RANK_TOLERANCE`` and
+  ``NULL_LOADING``) is ``not_identifiable`` with an infinite standard error, as is one whose
+  predicted standard error exceeds ``MAX_RELATIVE_SE`` of its value. Where the prediction may
+  not hold the note says so: a truth within ``NEAR_BOUND_SE`` standard errors of a bound (the fit
+  will often end on it), a step whose ankle saturates (the cost bends there, and the profile
+  check may widen the fitted standard error).
+- [`optimal_design`][dipfit.design.optimal_design]: an exchange algorithm over candidate steps
+  (frequency, periods, one amplitude within a comfortable range, run in increasing frequency)
+  under a time budget and the subject's safety (the simulated centre of pressure stays
+  ``margin`` inside the base of support), minimising the A-, D- or a targeted criterion of the
+  gains pooled over the steps, optionally averaged over a prior of bodies and gains.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from dipfit._names import GAIN_NAMES
+from dipfit.controller import ClosedLoop, Gains, GivenShare, Takeover
+from dipfit.errors import DesignError, DipfitError
+from dipfit.fitting.assess import unknowns_jacobian
+from dipfit.fitting.problem import Bounds, estimate_schedule
+from dipfit.fitting.results import FitOptions
+from dipfit.fitting.solve import Problem, parameter_reference, shared_index
+from dipfit.fitting.statistics import MAX_RELATIVE_SE, covariance
+from dipfit.io.trial import Trial
+from dipfit.protocols import PAPER_FREQUENCIES, Protocol, stepped
+from dipfit.records import Record
+from dipfit.simulation import SAMPLE_RATE, simulate
+
+__all__ = [
+    "CRITERIA", "DEFAULT_AMPLITUDES", "DEFAULT_MARGIN", "NEAR_BOUND_SE", "Design", "Noise", "Prediction",
+    "criterion", "optimal_design", "predict",
+]
+
+#: A truth within this many predicted standard errors of a bound: the fit will often end on the
+#: bound there (``at_bound``), and the spread of its estimates is narrower than predicted.
+NEAR_BOUND_SE = 2.0
+#: Target amplitudes the design may choose [m]: within the comfortable range of a standing
+#: subject's head excursions (the paper's 0.10 m in the middle).
+DEFAULT_AMPLITUDES = (0.06, 0.08, 0.10, 0.12)
+#: Distance [m] the simulated centre of pressure must keep from the edges of the base of support
+#: for a candidate step to be safe.
+DEFAULT_MARGIN = 0.005
+#: The design criteria: A (the sum of the relative variances), D (the log-determinant of the
+#: relative covariance), targeted (A over the named parameters only).
+CRITERIA = ("A", "D", "targeted")
+#: Longest RK4 step of the twin's simulation [s] (the default step at 100 Hz).
+MAX_STEP = 1 / 300
+#: Ankle torque this far [N m] below its nominal (unsaturated) value counts as saturated.
+SATURATED_NM = 1e-3
+
+
+@dataclass(frozen=True)
+class Noise:
+    """The measurement noise of the joint angles: white, of ``sd_deg`` per angle, optionally
+    low-passed (zero-phase Butterworth of ``order``, doubled by the forward-backward pass, at
+    ``lowpass_hz``: [`butterworth`][dipfit.metrics.butterworth], as motion capture filters).
+
+    Raises
+    ------
+    DesignError
+        If ``sd_deg`` is not positive or the cut-off not positive.
+    """
+
+    sd_deg: float = 0.1
+    """Standard deviation [deg] of the white noise on each angle, before any low-pass."""
+    lowpass_hz: float | None = None
+    """Cut-off of the low-pass [Hz], or None for white noise."""
+    order: int = 4
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.sd_deg) and self.sd_deg > 0):
+            raise DesignError(f"noise sd = {self.sd_deg} deg: must be positive, in degrees")
+        if self.lowpass_hz is not None and not (np.isfinite(self.lowpass_hz) and self.lowpass_hz > 0):
+            raise DesignError(f"noise low-pass = {self.lowpass_hz} Hz: must be positive, in Hz")
+
+    def noisy_jacobian(self, jacobian: np.ndarray, rate: float, sizes: tuple[int, ...]) -> np.ndarray:
+        """``G`` with ``G^T G = J^T Sigma J``: the Jacobian times sigma, passed through the filter.
+
+        Parameters
+        ----------
+        jacobian : numpy.ndarray (n_obs, n_unknowns)
+            Rows sample by sample (ankle, then hip) of the records of ``sizes`` samples.
+        rate : float
+            Sampling rate [Hz].
+        sizes : tuple of int
+            Samples of each record (each filtered on its own).
+
+        Returns
+        -------
+        numpy.ndarray (n_obs, n_unknowns)
+        """
+        from dipfit.metrics import butterworth
+
+        sigma = np.radians(self.sd_deg)
+        if self.lowpass_hz is None:
+            return sigma * jacobian
+        if not self.lowpass_hz < 0.5 * rate:
+            raise DesignError(f"noise low-pass {self.lowpass_hz:g} Hz: must lie below the Nyquist frequency "
+                              f"{0.5 * rate:g} Hz of the {rate:g} Hz rate")
+        out, row = np.empty_like(jacobian), 0
+        for n in sizes:
+            block = jacobian[row : row + 2 * n].reshape(n, 2, -1)
+            out[row : row + 2 * n] = butterworth(block, self.lowpass_hz, rate, order=self.order).reshape(2 * n, -1)
+            row += 2 * n
+        return sigma * out
+
+    def describe(self) -> str:
+        """The noise in words, e.g. ``"0.1 deg white noise, 6 Hz low-pass"``."""
+        lowpass = "" if self.lowpass_hz is None else f", {self.lowpass_hz:g} Hz low-pass"
+        return f"{self.sd_deg:g} deg white noise{lowpass}"
+
+
+@dataclass
+class Prediction:
+    """Predicted standard errors of a protocol ([`predict`][dipfit.design.predict])."""
+
+    table: pd.DataFrame
+    """A row per step and parameter: ``step``, ``frequency_hz``, ``direction``, ``visit``,
+    ``parameter``, ``truth`` [SI], ``se`` [SI] (inf where not identifiable), ``relative_se``,
+    ``flag`` (``ok`` or ``not_identifiable``), ``shared``, ``saturated`` (the share of the step's
+    samples with the ankle saturated) and ``note`` (why the fit may disagree)."""
+    events: pd.DataFrame
+    """A row per timed take-over event: ``kind``, ``time_s``, ``se_s``."""
+    mode: str
+    """``"whole-trial"`` or ``"per-step"``."""
+    protocol: Protocol
+    noise: Noise
+    sample_rate: float
+    seconds: float
+    """Wall time of the prediction [s]."""
+    extra: dict = field(default_factory=dict)
+
+    def se(self, parameter: str) -> np.ndarray:
+        """The predicted standard errors [SI] of ``parameter`` at each step, in order."""
+        return self.table[self.table.parameter == parameter].se.to_numpy()
+
+    def pooled(self) -> pd.DataFrame:
+        """Per parameter: the standard error of the steps' estimates pooled by inverse variance
+        (the identifiable steps: ``1 / sqrt(sum 1 / se^2)``; a shared parameter: its own)."""
+        rows = []
+        for name, group in self.table.groupby("parameter", sort=False):
+            ok = group[group.flag == "ok"]
+            if group.shared.iloc[0]:
+                se = float(group.se.iloc[0])
+            else:
+                se = float(1 / np.sqrt(np.sum(1 / ok.se.to_numpy() ** 2))) if len(ok) else np.inf
+            truth = float(np.mean(group.truth))
+            rows.append({"parameter": name, "truth": truth, "se": se, "relative_se": se / abs(truth),
+                         "ok_steps": len(ok), "steps": len(group)})
+        return pd.DataFrame(rows)
+
+
+def _fitting_loop(loop: ClosedLoop, options: FitOptions) -> ClosedLoop:
+    """The loop the fit fits to data of ``loop``: the take-over share as an input, the smooth
+    saturation of the fit (fit_step's rule)."""
+    if loop.memory == "input":
+        return loop
+    return loop.variant(memory="input", sharpness=loop.sharpness if loop.sharpness or not loop.saturation
+                        else options.sharpness)
+
+
+def _substeps(rate: float) -> int:
+    return max(1, int(np.ceil(round(1 / (rate * MAX_STEP), 9))))
+
+
+def _twin(loop: ClosedLoop, protocol: Protocol, gains: Gains | None, sample_rate: float):
+    """(run, steps, schedule): the noise-free twin of the protocol, cut as the fit cuts a trial."""
+    if not isinstance(loop, ClosedLoop):
+        raise DesignError(f"a design needs a ClosedLoop (dp.ClosedLoop(dp.DIP(body), gains)), got a "
+                          f"{type(loop).__name__}")
+    if not isinstance(protocol, Protocol):
+        raise DesignError(f"a design needs a Protocol (dp.stepped(...)), got a {type(protocol).__name__}")
+    if protocol.is_chirp:
+        raise DesignError("the fit fits stepped protocols only (its gains are per frequency step): predicted "
+                          "standard errors need a stepped protocol; give dp.stepped(...)")
+    run = simulate(loop, protocol, gains=gains, sample_rate=sample_rate, substeps=_substeps(sample_rate))
+    if not run.success:
+        raise DesignError(f"the subject's twin does not complete the protocol ({run.message}): no fit, no "
+                          "standard errors; give a smaller amplitude or other frequencies")
+    data = run.to_dataframe()[["time_s", "frequency_hz", "target_m", "ankle_rad", "hip_rad"]]
+    trial = Trial(Path("twin"), data, loop.dip.body, float(sample_rate), "design twin")
+    steps = trial.fit_steps()
+    schedule = None
+    strategy = loop.strategy
+    base = strategy.base if isinstance(strategy, GivenShare) else strategy
+    if isinstance(base, Takeover) and loop.saturation:
+        schedule = estimate_schedule(trial.time, data[["ankle_rad", "hip_rad"]].to_numpy(),
+                                     data.frequency_hz.to_numpy(), rise_time=base.rise_time,
+                                     decay_time=base.decay_time)
+    return run, steps, schedule
+
+
+def _states(run, record: Record) -> np.ndarray:
+    """The twin's body states (4, n) at the record's samples."""
+    index = np.round(record.time * (1.0 / (run.time[1] - run.time[0]))).astype(int)
+    return np.vstack([run.q[index].T, run.dq[index].T])
+
+
+def _saturated(run, step) -> float:
+    """The share of a step's samples at which the twin's ankle torque is saturated."""
+    index = step.start + np.arange(step.n)
+    nominal = run.extra.get("tau_nominal")
+    if nominal is None:
+        return 0.0
+    return float(np.mean(np.abs(run.tau[index, 0] - np.asarray(nominal)[index, 0]) > SATURATED_NM))
+
+
+def _problem_prediction(fit_loop, records, schedule, shared_at, bounds, options, p_ref, truth, run, noise,
+                        sample_rate, timed_events):
+    """(covariance of the unknowns, undetermined mask, problem) of the fit's NLP at the truth."""
+    problem = Problem(fit_loop, records, schedule, shared_at, bounds, options, p_ref, timed_events)
+    s = np.tile(truth / p_ref, (problem.n_steps, 1))
+    w = problem.initial_w(s, [_states(run, r) for r in records])
+    # initial_w clips to the bounds: the truth itself, wherever it lies.
+    for k in range(problem.n_steps):
+        w[problem.layout.params[k]] = truth / p_ref
+    jacobian, _, _ = unknowns_jacobian(problem, w)
+    if not np.all(np.isfinite(jacobian)):
+        raise DesignError("the sensitivities of the twin's angles are not finite: its fitted model is unstable "
+                          "on this protocol; give a smaller amplitude or other frequencies")
+    free = np.ones(jacobian.shape[1], bool)
+    zero = np.zeros(jacobian.shape[0])
+    if noise.lowpass_hz is None:  # white: sigma^2 (J^T J)^-1
+        cov, _, undetermined = covariance(jacobian, zero, free,
+                                          noise_variance=np.full(jacobian.shape[0], np.radians(noise.sd_deg) ** 2))
+    else:
+        noisy = noise.noisy_jacobian(jacobian, sample_rate, tuple(r.n for r in records))
+        cov, _, undetermined = covariance(jacobian, zero, free, noisy_jacobian=noisy)
+    return cov, undetermined, problem
+
+
+def predict(loop: ClosedLoop, protocol: Protocol, *, gains: Gains | None = None, noise: Noise | None = None,
+            sample_rate: float = SAMPLE_RATE, mode: str = "whole-trial", shared=(), bounds: Bounds | None = None,
+            options: FitOptions | None = None) -> Prediction:
+    """The standard errors the fit will give for a subject on a protocol, before anyone is recorded.
+
+    Parameters
+    ----------
+    loop : ClosedLoop
+        The subject: body, gains (unless ``gains``), saturation, strategy, passive joints.
+    protocol : Protocol
+        A stepped protocol ([`stepped`][dipfit.protocols.stepped], or
+        [`read_protocol`][dipfit.protocols.read_protocol]'s).
+    gains : Gains, optional
+        The subject's gains (default the loop's).
+    noise : Noise, optional
+        The angles' noise (default 0.1 deg white).
+    sample_rate : float
+        The lab's sampling rate [Hz], default 100.
+    mode : {"whole-trial", "per-step"}
+        One NLP over the whole record (the default fit of a stepped trial) or each step on its own.
+    shared : sequence of str
+        Parameters common to all steps (whole-trial mode).
+    bounds : Bounds, optional
+        The fit's bounds (default the body's physiological ones).
+    options : FitOptions, optional
+        The fit's options (its smooth saturation, whether the event times are estimated per step).
+
+    Returns
+    -------
+    Prediction
+        The table of standard errors and flags, the event times' standard errors.
+
+    Raises
+    ------
+    DesignError
+        If the loop or protocol is not one, the protocol is a chirp, the twin falls, the mode is
+        unknown, or ``shared`` names an unknown parameter (or is given per step).
+
+    Examples
+    --------
+    >>> import dipfit as dp
+    >>> from dipfit.design import predict
+    >>> loop = dp.ClosedLoop(dp.DIP(dp.Body.paper_subject()), saturation=False)
+    >>> p = predict(loop, dp.stepped([0.2, 0.3], periods=4))
+    >>> bool((p.table.flag == "ok").any())
+    True
+    """
+    import time
+
+    started = time.perf_counter()
+    noise = noise or Noise()
+    options = options or FitOptions()
+    if mode not in ("whole-trial", "per-step"):
+        raise DesignError(f"mode = {mode!r}: choose 'whole-trial' or 'per-step'")
+    fit_loop = _fitting_loop(loop, options)
+    names = fit_loop.parameter_names
+    unknown = [n for n in shared if n not in names]
+    if unknown:
+        raise DesignError(f"shared: unknown parameters {unknown}; the parameters are {', '.join(names)}")
+    if shared and mode != "whole-trial":
+        raise DesignError("shared parameters need the whole-trial fit (mode='whole-trial')")
+    gains = gains or loop.gains
+    run, steps, schedule = _twin(loop, protocol, gains, sample_rate)
+    body = loop.dip.body
+    bounds = bounds or Bounds.physiological(body, loop.dip.gravity)
+    p_ref = parameter_reference(fit_loop)
+    truth = fit_loop.parameter_vector(gains)
+    shared_at = shared_index(fit_loop, shared)
+    lower, upper = (np.asarray(b, float) for b in _bounds_of(fit_loop, bounds))
+    rows, event_rows = [], []
+    if mode == "whole-trial":
+        records = [Record.of_steps(steps, schedule)]
+        groups = [(records, list(range(len(steps))), True)]
+    else:
+        groups = [([Record.of_step(step, schedule)], [k], options.profile_events) for k, step in enumerate(steps)]
+        records = None
+    for recs, indices, timed in groups:
+        cov, undetermined, problem = _problem_prediction(
+            fit_loop, recs, schedule, shared_at, bounds, options, p_ref, truth, run, noise, sample_rate, timed)
+        n_x0 = 4 * len(recs)
+        for local, k in enumerate(indices):
+            step = steps[k]
+            index = n_x0 + problem.layout.params[local]
+            se = np.sqrt(np.diag(cov)[index])
+            saturated = _saturated(run, step)
+            for j, name in enumerate(names):
+                structural = bool(undetermined[index[j]])
+                value = float(truth[j])
+                weak = not structural and not se[j] <= MAX_RELATIVE_SE * abs(value)
+                notes = []
+                if structural:
+                    notes.append("structurally unidentifiable: a direction of the information the data do not "
+                                 "determine (rank test)")
+                elif weak:
+                    notes.append(f"predicted relative SE above {MAX_RELATIVE_SE:.0%}")
+                elif min(value - lower[j], upper[j] - value) < NEAR_BOUND_SE * se[j]:
+                    notes.append(f"truth within {NEAR_BOUND_SE:g} SE of a bound: the fit may end on it (at_bound)")
+                if saturated > 0 and not structural:
+                    notes.append(f"ankle saturated {saturated:.0%} of the step: the cost bends there, the fit's "
+                                 "profile check may widen the SE")
+                rows.append({"step": k, "frequency_hz": step.frequency, "direction": step.direction,
+                             "visit": step.visit, "parameter": name, "truth": value,
+                             "se": np.inf if structural else float(se[j]),
+                             "relative_se": np.inf if structural else float(se[j] / abs(value)),
+                             "flag": "not_identifiable" if structural or weak else "ok",
+                             "shared": j in shared_at, "saturated": saturated, "note": "; ".join(notes)})
+        for _spec, e, col in zip(problem.events, problem.event_index, problem.layout.events, strict=True):
+            event = problem.schedule.events[e]
+            event_rows.append({"kind": event.kind, "time_s": event.time,
+                               "se_s": float(np.sqrt(cov[n_x0 + col, n_x0 + col])), "steps": str(indices)})
+    table = pd.DataFrame(rows)
+    events = pd.DataFrame(event_rows, columns=["kind", "time_s", "se_s", "steps"])
+    if mode == "per-step" and len(events):
+        events = events.sort_values("se_s").drop_duplicates(["kind", "time_s"]).sort_values("time_s")
+    return Prediction(table, events.reset_index(drop=True), mode, run.protocol, noise, float(sample_rate),
+                      time.perf_counter() - started,
+                      extra={"schedule": schedule, "run": run, "records": records})
+
+
+def _bounds_of(loop: ClosedLoop, bounds: Bounds):
+    from dipfit.fitting.solve import parameter_bounds
+
+    return parameter_bounds(loop, bounds)
+
+
+# -- optimal designs ---------------------------------------------------------------------------
+@dataclass
+class Design:
+    """An optimal protocol ([`optimal_design`][dipfit.design.optimal_design])."""
+
+    protocol: Protocol
+    steps: pd.DataFrame
+    """A row per step in the order run: ``frequency_hz``, ``periods``, ``duration_s``,
+    ``start_s``, ``amplitude_m``."""
+    objective: str
+    parameters: tuple[str, ...]
+    value: float
+    """The criterion of the design (averaged over the prior)."""
+    paper_value: float
+    """The criterion of the paper's protocol, cut or not, on the same candidates (inf where the
+    paper's protocol is unsafe by the margin or cannot determine the parameters)."""
+    seconds: float
+    candidates: pd.DataFrame
+    """Each candidate step (frequency, amplitude): safe, the CoP's extremes [m]."""
+
+
+def criterion(information: np.ndarray, objective: str, parameters: tuple[int, ...]) -> float:
+    """The design criterion (smaller is better) of a relative information matrix.
+
+    Parameters
+    ----------
+    information : numpy.ndarray (P, P)
+        The Fisher information of the parameters relative to their values (``D M D``,
+        ``D = diag(truth)``).
+    objective : {"A", "D", "targeted"}
+        A: the sum of the relative variances of ``parameters``; D: the log-determinant of their
+        relative covariance; targeted: as A (over the parameters named).
+    parameters : tuple of int
+        The parameters the criterion is about (the others are nuisance: marginalised).
+
+    Returns
+    -------
+    float
+        The criterion; inf where the information is singular.
+    """
+    values = np.linalg.eigvalsh(information)
+    if not values[0] > 1e-12 * max(values[-1], 1e-300):
+        return np.inf
+    cov = np.linalg.inv(information)[np.ix_(parameters, parameters)]
+    if objective == "D":
+        sign, logdet = np.linalg.slogdet(cov)
+        return float(logdet) if sign > 0 else np.inf
+    return float(np.trace(cov))
+
+
+def _candidate(loop, gains, frequency, amplitude, max_periods, sample_rate, noise, options, margin):
+    """(cumulative information (max_periods + 1, 8, 8) of a step of ``frequency`` after P periods,
+    marginalised over its initial state and event times, relative to the truth; safe; CoP range)."""
+    protocol = stepped([frequency], periods=max_periods, amplitude=amplitude)
+    run = simulate(loop, protocol, gains=gains, sample_rate=sample_rate, substeps=_substeps(sample_rate))
+    low, high = run.heel + margin, run.toe - margin
+    cop_min, cop_max = (float(np.min(run.cop)), float(np.max(run.cop))) if run.cop.size else (np.nan, np.nan)
+    safe = bool(run.success and cop_min >= low and cop_max <= high)
+    info = np.zeros((max_periods + 1, 8, 8))
+    if not run.success:
+        return info, False, cop_min, cop_max
+    fit_loop = _fitting_loop(loop, options)
+    data = run.to_dataframe()[["time_s", "frequency_hz", "target_m", "ankle_rad", "hip_rad"]]
+    step = Trial(Path("candidate"), data, loop.dip.body, float(sample_rate), "design candidate").fit_steps()[0]
+    schedule = None
+    base = loop.strategy.base if isinstance(loop.strategy, GivenShare) else loop.strategy
+    if isinstance(base, Takeover) and loop.saturation:
+        schedule = estimate_schedule(step.time, step.q, np.full(step.n, frequency), rise_time=base.rise_time,
+                                     decay_time=base.decay_time)
+    record = Record.of_step(step, schedule)
+    p_ref = parameter_reference(fit_loop)
+    truth = fit_loop.parameter_vector(gains)
+    problem = Problem(fit_loop, [record], schedule, (), Bounds.physiological(loop.dip.body, loop.dip.gravity),
+                      options, p_ref, options.profile_events)
+    w = problem.initial_w(np.tile(truth / p_ref, (1, 1)), [_states(run, record)])
+    w[problem.layout.params[0]] = truth / p_ref
+    jacobian, _, _ = unknowns_jacobian(problem, w)
+    if not np.all(np.isfinite(jacobian)):
+        return info, False, cop_min, cop_max
+    sigma2 = np.radians(noise.sd_deg) ** 2
+    cols = 4 + problem.layout.params[0][:8]
+    # Relative units: d angle / d ln p.
+    jacobian = jacobian.copy()
+    jacobian[:, cols] *= truth[:8]
+    nuisance = np.setdiff1d(np.arange(jacobian.shape[1]), cols)
+    order = np.concatenate([cols, nuisance])
+    rows = jacobian[:, order].reshape(record.n, 2, -1)
+    per_sample = np.einsum("nai,naj->nij", rows, rows) / sigma2
+    cumulative = np.cumsum(per_sample, axis=0)
+    for periods in range(2, max_periods + 1):
+        n = min(int(round(periods / frequency * sample_rate)) + 1, record.n) - 1
+        full = cumulative[n]
+        a, b, c = full[:8, :8], full[:8, 8:], full[8:, 8:]
+        info[periods] = a - b @ np.linalg.pinv(c, hermitian=True) @ b.T
+    return info, safe, cop_min, cop_max
+
+
+def _prior(loop: ClosedLoop, gains: Gains, members: int, spread: float, seed: int):
+    """[(loop, gains)]: the subject, then ``members - 1`` bodies and gains within ``spread``."""
+    from dipfit.anthropometrics import Body
+    from dipfit.model import DIP
+
+    out = [(loop, gains)]
+    rng = np.random.default_rng(seed)
+    body = loop.dip.body
+    while len(out) < members:
+        scale = rng.uniform(1 - spread, 1 + spread, 3)
+        try:
+            other = Body.from_anthropometrics(body.mass * scale[0], body.height * (1 + (scale[1] - 1) / 5),
+                                              foot_length=body.foot.length * (1 + (scale[2] - 1) / 5))
+        except DipfitError:  # an implausible draw: drawn again
+            continue
+        member = ClosedLoop(DIP(other), saturation=loop.saturation, strategy=loop._requested_strategy,
+                            sharpness=loop.sharpness, bos=loop.bos if loop.bos_name == "explicit" else loop.bos_name,
+                            passive=loop.passive)
+        other_gains = Gains.from_vector(gains.to_vector() * rng.uniform(1 - spread, 1 + spread, 8))
+        out.append((member, other_gains))
+    return out
+
+
+def optimal_design(loop: ClosedLoop, *, budget: float, objective: str = "A", parameters=None,
+                   gains: Gains | None = None, frequencies=None, periods=(2, 20), amplitudes=DEFAULT_AMPLITUDES,
+                   margin: float = DEFAULT_MARGIN, noise: Noise | None = None, sample_rate: float = SAMPLE_RATE,
+                   prior: int = 1, spread: float = 0.25, seed: int = 0, options: FitOptions | None = None,
+                   progress=None) -> Design:
+    """The stepped protocol of at most ``budget`` seconds that minimises the criterion of the gains.
+
+    Each candidate step (a frequency of ``frequencies`` at an amplitude of ``amplitudes``) is
+    simulated once from standing, for the largest number of periods, and its Fisher information
+    after each whole number of periods is taken from the fit's sensitivity (its initial state and
+    event times marginalised). A protocol's information is the sum over its steps: the
+    information of the gains pooled over the steps (the whole-trial fit with shared gains; for
+    gains per step, the inverse-variance pooled estimate). The exchange algorithm starts from the
+    paper's frequencies with as many periods as fit the budget, then repeatedly makes the best of
+    the moves that change one step's periods (to zero: the step leaves; from zero: a step joins)
+    or move periods between two steps, within the budget, until none improves the criterion. The
+    design is run in increasing frequency (the paper's order), at the amplitude whose design is
+    best.
+
+    Parameters
+    ----------
+    loop : ClosedLoop
+        The subject (its gains unless ``gains``).
+    budget : float
+        The longest protocol [s].
+    objective : {"A", "D", "targeted"}
+        The criterion ([`criterion`][dipfit.design.criterion]).
+    parameters : sequence of str, optional
+        The gains the criterion is about (default all eight; ``targeted`` needs them).
+    gains : Gains, optional
+        The subject's gains (default the loop's).
+    frequencies : sequence of float, optional
+        Candidate frequencies [Hz] (default 0.10 to 0.80 by 0.05).
+    periods : (int, int)
+        Fewest and most periods of a step (at least 2: the fit needs two).
+    amplitudes : sequence of float
+        Candidate amplitudes [m] (one per design).
+    margin : float
+        Distance [m] the centre of pressure keeps from the base of support's edges.
+    noise : Noise, optional
+        The angles' noise (its variance before the low-pass sets the information).
+    sample_rate : float
+        The lab's sampling rate [Hz].
+    prior : int
+        Members of the prior (1: the subject alone): the subject and ``prior - 1`` bodies and
+        gains drawn within ``spread``; the criterion is averaged over them.
+    spread : float
+        The prior's relative spread of the mass and gains (0.25: within 25 %).
+    seed : int
+        Seed of the prior's draws.
+    options : FitOptions, optional
+        The fit's options.
+    progress : callable, optional
+        ``progress(done, total, message)`` after each candidate.
+
+    Returns
+    -------
+    Design
+
+    Raises
+    ------
+    DesignError
+        If the objective is unknown, ``targeted`` lacks parameters, a parameter is unknown, the
+        budget cannot hold two periods of any safe candidate, or no candidate is safe.
+    """
+    import time
+
+    started = time.perf_counter()
+    if objective not in CRITERIA:
+        raise DesignError(f"objective {objective!r}: choose {', '.join(CRITERIA)}")
+    if objective == "targeted" and not parameters:
+        raise DesignError("objective targeted needs the parameters it targets (--parameters stiffness_ankle,...)")
+    parameters = tuple(parameters or GAIN_NAMES)
+    unknown = [p for p in parameters if p not in GAIN_NAMES]
+    if unknown:
+        raise DesignError(f"parameters {unknown}: unknown; choose from {', '.join(GAIN_NAMES)}")
+    if not (np.isfinite(budget) and budget > 0):
+        raise DesignError(f"budget = {budget} s: must be positive, in seconds")
+    low_p, high_p = int(periods[0]), int(periods[1])
+    if not 2 <= low_p <= high_p:
+        raise DesignError(f"periods {periods}: need 2 <= fewest <= most (the fit needs two periods a step)")
+    noise = noise or Noise()
+    options = options or FitOptions()
+    gains = gains or loop.gains
+    frequencies = tuple(round(0.10 + 0.05 * k, 2) for k in range(15)) if frequencies is None else tuple(frequencies)
+    index = tuple(GAIN_NAMES.index(p) for p in parameters)
+    members = _prior(loop, gains, max(1, int(prior)), spread, seed)
+    total = len(members) * len(frequencies) * len(amplitudes)
+    infos = np.zeros((len(members), len(amplitudes), len(frequencies), high_p + 1, 8, 8))
+    safe = np.zeros((len(amplitudes), len(frequencies)), bool)
+    candidate_rows, done = [], 0
+    for m, (member, member_gains) in enumerate(members):
+        for a, amplitude in enumerate(amplitudes):
+            for f, frequency in enumerate(frequencies):
+                info, ok, cop_min, cop_max = _candidate(member, member_gains, frequency, amplitude, high_p,
+                                                        sample_rate, noise, options, margin)
+                infos[m, a, f] = info
+                safe[a, f] = ok if m == 0 else safe[a, f] and ok
+                if m == 0:
+                    candidate_rows.append({"frequency_hz": frequency, "amplitude_m": amplitude, "safe": ok,
+                                           "cop_min_m": cop_min, "cop_max_m": cop_max})
+                done += 1
+                if progress is not None:
+                    progress(done, total, f"candidate {frequency:.2f} Hz at {amplitude:.2f} m "
+                                          f"({'safe' if ok else 'unsafe'})")
+    candidates = pd.DataFrame(candidate_rows)
+    duration = 1.0 / np.asarray(frequencies)
+
+    def value(a: int, counts: np.ndarray) -> float:
+        if not np.any(counts):
+            return np.inf
+        used = np.flatnonzero(counts)
+        total_info = infos[:, a, used, counts[used]].sum(axis=1)
+        return float(np.mean([criterion(total_info[m], objective, index) for m in range(len(members))]))
+
+    best = None
+    for a in range(len(amplitudes)):
+        allowed = safe[a]
+        if not allowed.any():
+            continue
+        counts = _start(frequencies, allowed, budget, low_p, high_p)
+        if counts is None:
+            continue
+        counts, current = _exchange(value, a, counts, allowed, duration, budget, low_p, high_p)
+        if best is None or current < best[0]:
+            best = (current, a, counts)
+    if best is None:
+        raise DesignError(f"no design fits: no candidate step is safe (the CoP within {margin:g} m of the base of "
+                          f"support's edges) at amplitudes {list(amplitudes)} m with two periods within the "
+                          f"{budget:g} s budget; give a longer budget, smaller amplitudes or a smaller margin")
+    current, a, counts = best
+    used = np.flatnonzero(counts)
+    freqs = [frequencies[f] for f in used]
+    durations = [counts[f] / frequencies[f] for f in used]
+    boundaries = tuple(np.concatenate([[0.0], np.cumsum(durations)]).tolist())
+    protocol = Protocol("stepped", tuple(float(f) for f in freqs), boundaries, float(amplitudes[a]))
+    steps = pd.DataFrame({"frequency_hz": freqs, "periods": [int(counts[f]) for f in used],
+                          "duration_s": durations, "start_s": boundaries[:-1],
+                          "amplitude_m": float(amplitudes[a])})
+    paper_value = _paper_value(value, frequencies, amplitudes, safe, high_p)
+    return Design(protocol, steps, objective, parameters, current, paper_value, time.perf_counter() - started,
+                  candidates)
+
+
+def _paper_value(value, frequencies, amplitudes, safe, high_p) -> float:
+    """The criterion of the paper's protocol (10 periods of 0.10-0.65 Hz at 0.10 m) on the candidates."""
+    if 0.10 not in amplitudes or high_p < 10:
+        return np.nan
+    a = list(amplitudes).index(0.10)
+    counts = np.zeros(len(frequencies), int)
+    for f, frequency in enumerate(frequencies):
+        if any(abs(frequency - p) < 1e-9 for p in PAPER_FREQUENCIES):
+            counts[f] = 10
+    if not np.all(safe[a][counts > 0]) or np.count_nonzero(counts) != len(PAPER_FREQUENCIES):
+        return np.inf
+    return value(a, counts)
+
+
+def _start(frequencies, allowed, budget, low_p, high_p) -> np.ndarray | None:
+    """The starting design: the allowed frequencies with the same periods, as many as fit the budget
+    (the highest frequencies first where even the fewest periods of all do not fit)."""
+    counts = np.zeros(len(frequencies), int)
+    order = [f for f in np.argsort(frequencies)[::-1] if allowed[f]]
+    chosen = []
+    for f in order:
+        if sum(low_p / frequencies[g] for g in [*chosen, f]) <= budget:
+            chosen.append(f)
+    if not chosen:
+        return None
+    per = budget / sum(1 / frequencies[g] for g in chosen)
+    for g in chosen:
+        counts[g] = int(np.clip(np.floor(per), low_p, high_p))
+    return counts
+
+
+def _exchange(value, a, counts, allowed, duration, budget, low_p, high_p):
+    """Best-improvement exchange over one-step and two-step changes of the periods."""
+    current = value(a, counts)
+    levels = np.arange(low_p, high_p + 1)
+    choices = np.concatenate([[0], levels])
+    for _ in range(200):
+        spent = float(counts @ duration)
+        best = (current, None)
+        singles = []
+        for f in np.flatnonzero(allowed):
+            for p in choices:
+                if p == counts[f]:
+                    continue
+                trial = counts.copy()
+                trial[f] = p
+                if trial @ duration <= budget + 1e-9:
+                    singles.append((f, p))
+                    v = value(a, trial)
+                    if v < best[0] - 1e-12 * abs(best[0]):
+                        best = (v, trial)
+        # Pairs: one step shorter (or gone), another longer (or new), within the budget.
+        for f in np.flatnonzero(allowed & (counts > 0)):
+            for p in choices[choices < counts[f]]:
+                freed = (counts[f] - p) * duration[f]
+                for g in np.flatnonzero(allowed):
+                    if g == f:
+                        continue
+                    room = budget - spent + freed
+                    top = int(np.floor(room / duration[g] + 1e-9)) + counts[g]
+                    q = min(top, high_p)
+                    if q <= counts[g] or q < low_p:
+                        continue
+                    trial = counts.copy()
+                    trial[f], trial[g] = p, q
+                    v = value(a, trial)
+                    if v < best[0] - 1e-12 * abs(best[0]):
+                        best = (v, trial)
+        if best[1] is None:
+            break
+        current, counts = best
+    return counts, current
+
