@@ -35,6 +35,8 @@ PRODUCES = {
     "analyze": ("steps.csv", "torques.csv", "summary.json", "steps.png"),
     "cohort": ("cohort_gains.csv", "cohort_summary.csv", "cohort.png"),
     "demo": ("analysis/steps.csv", "analysis/summary.json", "fit/gains.csv", "stepped/trajectory.csv"),
+    "design": ("design.csv", "target.csv", "predicted_se.csv", "predicted_steps.csv", "candidates.csv",
+               "summary.json"),
 }
 
 
@@ -161,6 +163,49 @@ def _parameter_names(text: str) -> list[str]:
     return names
 
 
+def _protocol_name(text: str) -> str:
+    """``--protocol``: a protocol's name, or a designed protocol's CSV."""
+    if text in ("stepped", "chirp-up", "chirp-down") or text.endswith(".csv"):
+        return text
+    raise argparse.ArgumentTypeError(f"{text!r}: choose stepped, chirp-up, chirp-down or a design.csv file")
+
+
+def _float_list(text: str) -> list[float]:
+    """A comma-separated list of numbers."""
+    try:
+        values = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: give numbers separated by commas") from None
+    if not values:
+        raise argparse.ArgumentTypeError(f"{text!r}: give at least one number")
+    return values
+
+
+def _design_command(args: argparse.Namespace) -> int:
+    from dipfit.controller import ClosedLoop
+    from dipfit.design import Noise, write_design
+    from dipfit.io.files import load_gains, load_subject
+    from dipfit.io.outputs import output_folder
+    from dipfit.model import DIP
+
+    body = load_subject(args.subject) if args.subject else Body.paper_subject()
+    gains = load_gains(args.gains) if args.gains else None
+    if args.objective == "targeted" and not args.parameters:
+        raise CommandError("--objective targeted needs --parameters (for example stiffness_ankle,stiffness_hip)")
+    noise = Noise(args.noise_sd, args.lowpass)
+    loop = ClosedLoop(DIP(body), gains)
+    inputs = [Path(p) for p in (args.subject, args.gains) if p]
+    with output_folder(args.out, inputs=inputs, produces=PRODUCES["design"]) as staging:
+        with _progress("design") as progress:
+            summary = write_design(loop, staging, budget=args.budget, objective=args.objective,
+                                   parameters=args.parameters, amplitudes=args.amplitudes, margin=args.margin,
+                                   noise=noise, sample_rate=args.rate, prior=args.prior, progress=progress)
+    print(f"wrote {args.out}/: {summary['steps']} steps, {summary['duration_s']:.0f} s of a {summary['budget_s']:g} s "
+          f"budget at {summary['amplitude_m']:g} m; criterion {summary['objective']} {summary['criterion']:.4g} "
+          f"(the paper's protocol: {summary['paper_criterion']:.4g}); {summary['seconds']:.0f} s")
+    return 0
+
+
 def _simulate_command(args: argparse.Namespace) -> int:
     import gc
 
@@ -212,8 +257,13 @@ def _simulate(args: argparse.Namespace, figures) -> int:
                            "chirps take --chirp-duration")
     if args.protocol != "stepped" and args.chirp_duration is not None:
         options["duration"] = args.chirp_duration
-    inputs = [Path(p) for p in (args.subject, args.gains) if p]
-    produces = PRODUCES["simulate-stepped" if args.protocol == "stepped" else "simulate-chirp"]
+    if args.protocol.endswith(".csv") and options:
+        raise CommandError(f"--protocol {args.protocol}: a designed protocol gives its own steps and amplitude; "
+                           "drop --amplitude, --offset and --chirp-duration")
+    inputs = [Path(p) for p in (args.subject, args.gains, args.protocol if args.protocol.endswith(".csv") else None)
+              if p]
+    stepped = args.protocol == "stepped" or args.protocol.endswith(".csv")
+    produces = PRODUCES["simulate-stepped" if stepped else "simulate-chirp"]
     with output_folder(args.out, inputs=inputs, produces=produces) as staging:
         summary = run_simulation(body, staging, protocol=args.protocol, gains=gains,
                                  saturation=not args.no_saturation, strategy=args.strategy, bos=args.bos,
@@ -466,7 +516,10 @@ def build_parser() -> argparse.ArgumentParser:
         "simulate", help="simulate the closed loop on a protocol and write trajectories, metrics, figures",
         description="Simulate the closed-loop model (paper sections IV-V) and write trajectory.csv, "
                     "steps.csv (stepped protocol), summary.json and PNG figures into --out.")
-    sim.add_argument("--protocol", choices=["stepped", "chirp-up", "chirp-down"], default="stepped")
+    sim.add_argument("--protocol", type=_protocol_name, default="stepped",
+                     metavar="{stepped,chirp-up,chirp-down,FILE.csv}",
+                     help="the target protocol (default stepped), or a designed protocol's CSV (dipfit design's "
+                          "design.csv)")
     sim.add_argument("--no-saturation", action="store_true", help="switch the adaptive ankle saturation off")
     sim.add_argument("--strategy", choices=list(STRATEGY_NAMES), default="takeover",
                      help="how the hip takes over while the ankle saturates (default: takeover; "
@@ -586,6 +639,37 @@ def build_parser() -> argparse.ArgumentParser:
                           "way (backward lean or hip extension positive), e.g. ankle=-1,hip=-1")
     imp.add_argument("--flip", metavar="ROLE,...", help="a table: the same as --signs ROLE=-1 for each role named")
     imp.set_defaults(run=_import_command)
+
+    design = commands.add_parser(
+        "design", help="plan a protocol: the steps that make the gains' standard errors smallest in a time budget",
+        description="Choose the stepped protocol (frequencies, periods, amplitude) of at most --budget seconds "
+                    "whose predicted standard errors of the gains are smallest, keeping the simulated centre of "
+                    "pressure inside the base of support; write design.csv (dipfit simulate --protocol design.csv "
+                    "runs it), the target signal at the lab's rate, and the predicted standard errors beside those "
+                    "of the paper's protocol into --out (docs/design.md).")
+    design.add_argument("--subject", metavar="FILE", help=SUBJECT_HELP + " (default: the paper's subject)")
+    design.add_argument("--gains", metavar="FILE", help="gains JSON: kp, kd, stiffness, damping as [ankle, hip] "
+                                                        "(default: the subject's own, Gains.default_for)")
+    design.add_argument("--budget", type=float, required=True, metavar="SECONDS", help="longest protocol [s]")
+    design.add_argument("--objective", choices=["A", "D", "targeted"], default="A",
+                        help="A: the sum of the relative variances; D: their log-determinant; targeted: A over "
+                             "--parameters only (default A)")
+    design.add_argument("--parameters", type=_parameter_names, metavar="NAMES",
+                        help="the gains the criterion is about, comma-separated (default all eight)")
+    design.add_argument("--amplitudes", type=_float_list, default=[0.06, 0.08, 0.10, 0.12], metavar="M1,M2,...",
+                        help="candidate target amplitudes [m] (default 0.06,0.08,0.10,0.12)")
+    design.add_argument("--margin", type=float, default=0.005, metavar="M",
+                        help="distance the CoP keeps from the base of support's edges [m] (default 0.005)")
+    design.add_argument("--noise-sd", type=float, default=0.1, metavar="DEG",
+                        help="white noise on each joint angle [deg] (default 0.1)")
+    design.add_argument("--lowpass", type=float, metavar="HZ", help="the motion capture's low-pass [Hz] (default none)")
+    design.add_argument("--rate", type=float, default=100.0, metavar="HZ", help="the lab's sampling rate [Hz] "
+                                                                               "(default 100)")
+    design.add_argument("--prior", type=int, default=1, metavar="N",
+                        help="average the criterion over the subject and N-1 bodies and gains within 25 %% "
+                             "(default 1: the subject alone)")
+    design.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    design.set_defaults(run=_design_command)
 
     demo = commands.add_parser(
         "demo", help="the main job end to end on the shipped reference subject, with figures",

@@ -34,7 +34,7 @@ low-pass ``F`` (the Jacobian is passed through the same filter: ``J^T Sigma J = 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -54,9 +54,13 @@ from dipfit.records import Record
 from dipfit.simulation import SAMPLE_RATE, simulate
 
 __all__ = [
-    "CRITERIA", "DEFAULT_AMPLITUDES", "DEFAULT_MARGIN", "NEAR_BOUND_SE", "Design", "Noise", "Prediction",
-    "criterion", "optimal_design", "predict",
+    "CRITERIA", "DEFAULT_AMPLITUDES", "DEFAULT_MARGIN", "DESIGN_FILES", "NEAR_BOUND_SE", "Design", "Noise",
+    "Prediction", "criterion", "optimal_design", "predict", "write_design",
 ]
+
+#: The files ``dipfit design`` writes ([`write_design`][dipfit.design.write_design]).
+DESIGN_FILES = ("design.csv", "target.csv", "predicted_se.csv", "predicted_steps.csv", "candidates.csv",
+                "summary.json")
 
 #: A truth within this many predicted standard errors of a bound: the fit will often end on the
 #: bound there (``at_bound``), and the spread of its estimates is narrower than predicted.
@@ -395,8 +399,9 @@ class Design:
     value: float
     """The criterion of the design (averaged over the prior)."""
     paper_value: float
-    """The criterion of the paper's protocol, cut or not, on the same candidates (inf where the
-    paper's protocol is unsafe by the margin or cannot determine the parameters)."""
+    """The criterion of the paper's protocol (10 periods of 0.10-0.65 Hz at 0.10 m) on the same
+    candidates, whether or not its steps are safe by the margin (NaN where the candidates do not
+    hold it)."""
     seconds: float
     candidates: pd.DataFrame
     """Each candidate step (frequency, amplitude): safe, the CoP's extremes [m]."""
@@ -654,8 +659,8 @@ def _paper_value(value, frequencies, amplitudes, safe, high_p) -> float:
     for f, frequency in enumerate(frequencies):
         if any(abs(frequency - p) < 1e-9 for p in PAPER_FREQUENCIES):
             counts[f] = 10
-    if not np.all(safe[a][counts > 0]) or np.count_nonzero(counts) != len(PAPER_FREQUENCIES):
-        return np.inf
+    if np.count_nonzero(counts) != len(PAPER_FREQUENCIES):
+        return np.nan
     return value(a, counts)
 
 
@@ -718,3 +723,81 @@ def _exchange(value, a, counts, allowed, duration, budget, low_p, high_p):
         current, counts = best
     return counts, current
 
+
+
+def write_design(loop: ClosedLoop, out, *, budget: float, objective: str = "A", parameters=None,
+                 gains: Gains | None = None, amplitudes=DEFAULT_AMPLITUDES, margin: float = DEFAULT_MARGIN,
+                 noise: Noise | None = None, sample_rate: float = SAMPLE_RATE, prior: int = 1,
+                 progress=None) -> dict:
+    """The optimal design of ``budget`` seconds and its predicted standard errors beside the paper's
+    protocol's, written into the folder ``out`` (``dipfit design``).
+
+    Writes ``DESIGN_FILES``: ``design.csv`` (a row per step: ``frequency_hz``, ``periods``,
+    ``duration_s``, ``start_s``, ``amplitude_m``, ``offset_m``; ``dipfit simulate --protocol
+    design.csv`` runs it), ``target.csv`` (``time_s``, ``target_m`` at the lab's rate, for the
+    display software), ``predicted_se.csv`` (per gain: the truth, the pooled standard error of
+    the design and of the paper's protocol, whole-trial fits with the gains shared, their flags
+    and ratio), ``predicted_steps.csv`` (the design's per-step standard errors, the default
+    whole-trial fit with gains per step), ``candidates.csv`` and ``summary.json``.
+
+    Parameters
+    ----------
+    loop : ClosedLoop
+        The subject.
+    out : str or Path
+        An existing folder.
+    budget, objective, parameters, gains, amplitudes, margin, noise, sample_rate, prior
+        As [`optimal_design`][dipfit.design.optimal_design].
+    progress : callable, optional
+        ``progress(done, total, message)``.
+
+    Returns
+    -------
+    dict
+        The summary written to ``summary.json``.
+
+    Raises
+    ------
+    DesignError
+        As [`optimal_design`][dipfit.design.optimal_design] and [`predict`][dipfit.design.predict].
+    """
+    import json
+
+    from dipfit.io.files import write_table
+
+    out = Path(out)
+    noise = noise or Noise()
+    gains = gains or loop.gains
+    design = optimal_design(loop, budget=budget, objective=objective, parameters=parameters, gains=gains,
+                            amplitudes=amplitudes, margin=margin, noise=noise, sample_rate=sample_rate,
+                            prior=prior, progress=progress)
+    offset = loop.standing_target(gains)
+    protocol = replace(design.protocol, offset=offset)
+    steps = design.steps.assign(offset_m=offset)
+    write_table(steps, out / "design.csv")
+    time = np.arange(round(protocol.duration * sample_rate) + 1) / sample_rate
+    write_table({"time_s": time, "target_m": protocol.target(time)[0]}, out / "target.csv", exact=("time_s",))
+    if progress is not None:
+        progress(0, 0, "predicted standard errors of the design and of the paper's protocol")
+    mine = predict(loop, protocol, gains=gains, noise=noise, sample_rate=sample_rate, shared=GAIN_NAMES).pooled()
+    paper = predict(loop, stepped(), gains=gains, noise=noise, sample_rate=sample_rate, shared=GAIN_NAMES).pooled()
+    per_step = predict(loop, protocol, gains=gains, noise=noise, sample_rate=sample_rate)
+    table = pd.DataFrame({"parameter": mine.parameter, "truth": mine.truth, "se_design": mine.se,
+                          "relative_se_design": mine.relative_se, "se_paper": paper.se,
+                          "relative_se_paper": paper.relative_se, "paper_over_design": paper.se / mine.se})
+    write_table(table, out / "predicted_se.csv")
+    write_table(per_step.table, out / "predicted_steps.csv")
+    write_table(design.candidates, out / "candidates.csv")
+    summary = {
+        "budget_s": float(budget), "duration_s": float(protocol.duration),
+        "paper_duration_s": float(stepped().duration),
+        "objective": objective, "parameters": list(design.parameters), "criterion": design.value,
+        "paper_criterion": design.paper_value, "amplitude_m": float(protocol.amplitude), "offset_m": float(offset),
+        "margin_m": float(margin), "noise": noise.describe(), "sample_rate_hz": float(sample_rate),
+        "prior_members": int(prior), "steps": len(design.steps), "seconds": design.seconds,
+        "paper_steps_unsafe_hz": [float(f) for f in design.candidates[
+            (~design.candidates.safe) & np.isclose(design.candidates.amplitude_m, 0.10)
+            & design.candidates.frequency_hz.isin(PAPER_FREQUENCIES)].frequency_hz],
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=True) + "\n", encoding="utf-8")
+    return summary

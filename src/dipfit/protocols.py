@@ -4,6 +4,8 @@
   at each frequency, 10 cm amplitude; or any list of frequencies.
 - [`chirp`][dipfit.protocols.chirp]: frequency changing linearly in time (section V: "up-chirped from 0.1 Hz to
   1 Hz"; ``chirp("down")`` the reverse).
+- [`read_protocol`][dipfit.protocols.read_protocol]: a designed stepped protocol from its CSV
+  (``dipfit design`` writes ``design.csv``): each step its own frequency and periods.
 
 A protocol knows its instantaneous frequency and phase at any time and labels each sample with
 the step it belongs to (the step's frequency for stepped protocols, NaN for chirps).
@@ -25,6 +27,7 @@ __all__ = [
     "Protocol",
     "chirp",
     "protocol_by_name",
+    "read_protocol",
     "stepped",
 ]
 
@@ -363,8 +366,9 @@ def protocol_by_name(name: str, **options) -> Protocol:
 
     Parameters
     ----------
-    name : {"stepped", "chirp-up", "chirp-down"}
-        The protocol, as ``dipfit simulate --protocol`` names it.
+    name : {"stepped", "chirp-up", "chirp-down"} or str
+        The protocol, as ``dipfit simulate --protocol`` names it, or the path of a designed
+        protocol's CSV (ending ``.csv``: [`read_protocol`][dipfit.protocols.read_protocol]).
     **options
         Keyword options of [`stepped`][dipfit.protocols.stepped] or
         [`chirp`][dipfit.protocols.chirp] (not ``direction``, which the name gives).
@@ -380,6 +384,11 @@ def protocol_by_name(name: str, **options) -> Protocol:
         If ``name`` is unknown, or as [`stepped`][dipfit.protocols.stepped] and
         [`chirp`][dipfit.protocols.chirp] raise for bad options.
     """
+    if name.endswith(".csv"):
+        if options:
+            raise ProtocolError(f"{name}: a designed protocol gives its own steps and amplitude; drop "
+                                f"{', '.join(sorted(options))}")
+        return read_protocol(name)
     if name == "stepped":
         return stepped(**options)
     if name in ("chirp-up", "chirp-down"):
@@ -417,3 +426,80 @@ def _check_size(duration: float, what: str, fix: str) -> None:
 def _check_positive(name: str, value: float, unit: str) -> None:
     if not (np.isfinite(value) and value > 0):
         raise ProtocolError(f"{name} = {value} {unit}: must be positive".replace("  ", " "))
+
+
+#: The columns of a designed protocol's CSV (``dipfit design``'s ``design.csv``).
+DESIGN_COLUMNS = ("frequency_hz", "periods", "amplitude_m")
+
+
+def read_protocol(path) -> Protocol:
+    """The stepped protocol of a ``design.csv`` (what ``dipfit design`` writes): a row per step
+    in the order run, columns ``frequency_hz``, ``periods`` and ``amplitude_m`` (one value for every
+    step), optionally ``offset_m`` (the target's centre [m from the ankle]; default the subject's
+    standing position); other columns are ignored.
+
+    Parameters
+    ----------
+    path : str or Path
+        The CSV file.
+
+    Returns
+    -------
+    Protocol
+        Kind ``"stepped"``, each step lasting its ``periods / frequency_hz`` seconds.
+
+    Raises
+    ------
+    ProtocolError
+        If the file is not a table with those columns, a value is not a number, a frequency is
+        given twice or is not positive, a step has fewer than two periods, the amplitudes differ or
+        the offsets differ.
+    OSError
+        If the file cannot be read.
+
+    Examples
+    --------
+    >>> import pathlib, tempfile
+    >>> from dipfit.protocols import read_protocol
+    >>> path = pathlib.Path(tempfile.mkdtemp()) / "design.csv"
+    >>> _ = path.write_text("frequency_hz,periods,amplitude_m\\n0.2,4,0.08\\n0.5,6,0.08\\n")
+    >>> read_protocol(path).boundaries
+    (0.0, 20.0, 32.0)
+    """
+    import pandas as pd
+
+    try:
+        table = pd.read_csv(path)
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
+        raise ProtocolError(f"{path}: not a CSV table ({str(exc).splitlines()[0]}); give the design.csv "
+                            "that dipfit design wrote") from None
+    missing = [c for c in DESIGN_COLUMNS if c not in table.columns]
+    if missing:
+        raise ProtocolError(f"{path}: no column {', '.join(missing)}; a designed protocol has the columns "
+                            f"{', '.join(DESIGN_COLUMNS)} (dipfit design writes them)")
+    if table.empty:
+        raise ProtocolError(f"{path}: no step; give a row per step")
+    try:
+        values = {c: table[c].to_numpy(float) for c in (*DESIGN_COLUMNS, "offset_m") if c in table.columns}
+    except ValueError:
+        raise ProtocolError(f"{path}: a value of {', '.join(DESIGN_COLUMNS)} is not a number; give numbers "
+                            "(Hz, periods, m)") from None
+    periods = values["periods"]
+    if not np.all(np.isfinite(periods) & (periods >= 2)):
+        raise ProtocolError(f"{path}: periods {periods.tolist()}: every step needs at least 2 periods (the fit "
+                            "needs two)")
+    amplitudes = values["amplitude_m"]
+    if np.ptp(amplitudes) > 0:
+        raise ProtocolError(f"{path}: amplitudes {sorted(set(amplitudes.tolist()))} m differ; a protocol has one "
+                            "amplitude: give the same amplitude_m on every row")
+    offset = None
+    if "offset_m" in values:
+        if np.ptp(values["offset_m"]) > 0 or not np.isfinite(values["offset_m"][0]):
+            raise ProtocolError(f"{path}: offset_m must be one number on every row [m from the ankle]")
+        offset = float(values["offset_m"][0])
+    freqs = values["frequency_hz"]
+    base = stepped(freqs, periods=1.0, amplitude=float(amplitudes[0]), offset=offset)  # the frequencies' checks
+    durations = periods / freqs
+    _check_size(float(np.sum(durations)), f"the design {path}", "give fewer periods")
+    boundaries = tuple(np.concatenate([[0.0], np.cumsum(durations)]).tolist())
+    return replace(base, boundaries=boundaries)
