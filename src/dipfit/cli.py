@@ -181,6 +181,18 @@ def _float_list(text: str) -> list[float]:
     return values
 
 
+def _period_range(text: str) -> tuple[int, int]:
+    """``--periods FEWEST,MOST`` of dipfit design: two whole numbers, 3 <= FEWEST <= MOST."""
+    try:
+        low, high = (int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: give the fewest and most periods, e.g. 3,20") from None
+    if not 3 <= low <= high:
+        raise argparse.ArgumentTypeError(f"{text!r}: need 3 <= fewest <= most (the fit needs a step to span two "
+                                         "whole periods)")
+    return low, high
+
+
 def _design_command(args: argparse.Namespace) -> int:
     from dipfit.controller import ClosedLoop
     from dipfit.design import Noise, write_design
@@ -198,7 +210,8 @@ def _design_command(args: argparse.Namespace) -> int:
     with output_folder(args.out, inputs=inputs, produces=PRODUCES["design"]) as staging:
         with _progress("design") as progress:
             summary = write_design(loop, staging, budget=args.budget, objective=args.objective,
-                                   parameters=args.parameters, amplitudes=args.amplitudes, margin=args.margin,
+                                   parameters=args.parameters, frequencies=args.frequencies, periods=args.periods,
+                                   amplitudes=args.amplitudes, margin=args.margin,
                                    noise=noise, sample_rate=args.rate, prior=args.prior, progress=progress)
     print(f"wrote {args.out}/: {summary['steps']} steps, {summary['duration_s']:.0f} s of a {summary['budget_s']:g} s "
           f"budget at {summary['amplitude_m']:g} m; criterion {summary['objective']} {summary['criterion']:.4g} "
@@ -656,6 +669,10 @@ def build_parser() -> argparse.ArgumentParser:
                              "--parameters only (default A)")
     design.add_argument("--parameters", type=_parameter_names, metavar="NAMES",
                         help="the gains the criterion is about, comma-separated (default all eight)")
+    design.add_argument("--frequencies", type=_frequencies, metavar="F1,F2,...",
+                        help="candidate step frequencies [Hz] (default 0.10 to 0.80 by 0.05)")
+    design.add_argument("--periods", type=_period_range, default=(3, 20), metavar="FEWEST,MOST",
+                        help="the fewest and most periods of a step (default 3,20)")
     design.add_argument("--amplitudes", type=_float_list, default=[0.06, 0.08, 0.10, 0.12], metavar="M1,M2,...",
                         help="candidate target amplitudes [m] (default 0.06,0.08,0.10,0.12)")
     design.add_argument("--margin", type=float, default=0.005, metavar="M",

@@ -54,7 +54,8 @@ from dipfit.records import Record
 from dipfit.simulation import SAMPLE_RATE, simulate
 
 __all__ = [
-    "CRITERIA", "DEFAULT_AMPLITUDES", "DEFAULT_MARGIN", "DESIGN_FILES", "NEAR_BOUND_SE", "Design", "Noise",
+    "CRITERIA", "DEFAULT_AMPLITUDES", "DEFAULT_MARGIN", "DESIGN_FILES", "MIN_PERIODS", "NEAR_BOUND_SE", "Design",
+    "Noise",
     "Prediction", "criterion", "optimal_design", "predict", "write_design",
 ]
 
@@ -74,8 +75,14 @@ DEFAULT_MARGIN = 0.005
 #: The design criteria: A (the sum of the relative variances), D (the log-determinant of the
 #: relative covariance), targeted (A over the named parameters only).
 CRITERIA = ("A", "D", "targeted")
+#: Fewest periods of a designed step: a step of two periods spans one sample less than two
+#: periods between its first and last sample, which the fit refuses (records.Step).
+MIN_PERIODS = 3
 #: Longest RK4 step of the twin's simulation [s] (the default step at 100 Hz).
 MAX_STEP = 1 / 300
+#: Cut-off periods of zero padding either side of a record when its Jacobian is low-passed
+#: (Noise.noisy_jacobian): the 4th-order Butterworth's response has decayed to 1e-7 by then.
+FILTER_TAIL = 10.0
 #: Ankle torque this far [N m] below its nominal (unsaturated) value counts as saturated.
 SATURATED_NM = 1e-3
 
@@ -107,6 +114,12 @@ class Noise:
     def noisy_jacobian(self, jacobian: np.ndarray, rate: float, sizes: tuple[int, ...]) -> np.ndarray:
         """``G`` with ``G^T G = J^T Sigma J``: the Jacobian times sigma, passed through the filter.
 
+        The low-passed noise is taken as stationary (the recording is filtered as a whole, longer
+        than the protocol): ``Sigma = sigma^2 H H^T`` with ``H`` the zero-phase filter's (symmetric)
+        convolution, so ``G = sigma H^T J`` is the Jacobian, zero-padded by ``FILTER_TAIL``
+        cut-off periods at either end, filtered forward and backward from rest (the filter
+        [`butterworth`][dipfit.metrics.butterworth] applies), every padded row kept.
+
         Parameters
         ----------
         jacobian : numpy.ndarray (n_obs, n_unknowns)
@@ -118,9 +131,15 @@ class Noise:
 
         Returns
         -------
-        numpy.ndarray (n_obs, n_unknowns)
+        numpy.ndarray (n_rows, n_unknowns)
+            ``n_obs`` rows for white noise; the padded rows too for low-passed noise.
+
+        Raises
+        ------
+        DesignError
+            If the low-pass is not below the Nyquist frequency.
         """
-        from dipfit.metrics import butterworth
+        from scipy.signal import butter, lfilter
 
         sigma = np.radians(self.sd_deg)
         if self.lowpass_hz is None:
@@ -128,12 +147,16 @@ class Noise:
         if not self.lowpass_hz < 0.5 * rate:
             raise DesignError(f"noise low-pass {self.lowpass_hz:g} Hz: must lie below the Nyquist frequency "
                               f"{0.5 * rate:g} Hz of the {rate:g} Hz rate")
-        out, row = np.empty_like(jacobian), 0
+        b, a = butter(self.order, self.lowpass_hz / (0.5 * rate))
+        pad = int(np.ceil(FILTER_TAIL / self.lowpass_hz * rate))
+        out, row = [], 0
         for n in sizes:
             block = jacobian[row : row + 2 * n].reshape(n, 2, -1)
-            out[row : row + 2 * n] = butterworth(block, self.lowpass_hz, rate, order=self.order).reshape(2 * n, -1)
+            padded = np.concatenate([np.zeros((pad, *block.shape[1:])), block, np.zeros((pad, *block.shape[1:]))])
+            filtered = lfilter(b, a, lfilter(b, a, padded, axis=0)[::-1], axis=0)[::-1]
+            out.append(filtered.reshape(-1, jacobian.shape[1]))
             row += 2 * n
-        return sigma * out
+        return sigma * np.vstack(out)
 
     def describe(self) -> str:
         """The noise in words, e.g. ``"0.1 deg white noise, 6 Hz low-pass"``."""
@@ -405,6 +428,10 @@ class Design:
     seconds: float
     candidates: pd.DataFrame
     """Each candidate step (frequency, amplitude): safe, the CoP's extremes [m]."""
+    information: np.ndarray = field(default=None, repr=False)
+    """The candidates' Fisher information of the gains relative to their values after each whole
+    number of periods: (prior members, amplitudes, frequencies, most periods + 1, 8, 8), zero
+    below the fewest periods."""
 
 
 def criterion(information: np.ndarray, objective: str, parameters: tuple[int, ...]) -> float:
@@ -498,7 +525,7 @@ def _prior(loop: ClosedLoop, gains: Gains, members: int, spread: float, seed: in
                                               foot_length=body.foot.length * (1 + (scale[2] - 1) / 5))
         except DipfitError:  # an implausible draw: drawn again
             continue
-        member = ClosedLoop(DIP(other), saturation=loop.saturation, strategy=loop._requested_strategy,
+        member = ClosedLoop(DIP(other), saturation=loop.saturation, strategy=loop.strategy,
                             sharpness=loop.sharpness, bos=loop.bos if loop.bos_name == "explicit" else loop.bos_name,
                             passive=loop.passive)
         other_gains = Gains.from_vector(gains.to_vector() * rng.uniform(1 - spread, 1 + spread, 8))
@@ -507,10 +534,10 @@ def _prior(loop: ClosedLoop, gains: Gains, members: int, spread: float, seed: in
 
 
 def optimal_design(loop: ClosedLoop, *, budget: float, objective: str = "A", parameters=None,
-                   gains: Gains | None = None, frequencies=None, periods=(2, 20), amplitudes=DEFAULT_AMPLITUDES,
-                   margin: float = DEFAULT_MARGIN, noise: Noise | None = None, sample_rate: float = SAMPLE_RATE,
-                   prior: int = 1, spread: float = 0.25, seed: int = 0, options: FitOptions | None = None,
-                   progress=None) -> Design:
+                   gains: Gains | None = None, frequencies=None, periods=(MIN_PERIODS, 20),
+                   amplitudes=DEFAULT_AMPLITUDES, margin: float = DEFAULT_MARGIN, noise: Noise | None = None,
+                   sample_rate: float = SAMPLE_RATE, prior: int = 1, spread: float = 0.25, seed: int = 0,
+                   options: FitOptions | None = None, progress=None) -> Design:
     """The stepped protocol of at most ``budget`` seconds that minimises the criterion of the gains.
 
     Each candidate step (a frequency of ``frequencies`` at an amplitude of ``amplitudes``) is
@@ -540,7 +567,7 @@ def optimal_design(loop: ClosedLoop, *, budget: float, objective: str = "A", par
     frequencies : sequence of float, optional
         Candidate frequencies [Hz] (default 0.10 to 0.80 by 0.05).
     periods : (int, int)
-        Fewest and most periods of a step (at least 2: the fit needs two).
+        Fewest and most periods of a step (at least ``MIN_PERIODS``).
     amplitudes : sequence of float
         Candidate amplitudes [m] (one per design).
     margin : float
@@ -569,7 +596,7 @@ def optimal_design(loop: ClosedLoop, *, budget: float, objective: str = "A", par
     ------
     DesignError
         If the objective is unknown, ``targeted`` lacks parameters, a parameter is unknown, the
-        budget cannot hold two periods of any safe candidate, or no candidate is safe.
+        budget cannot hold the fewest periods of any safe candidate, or no candidate is safe.
     """
     import time
 
@@ -585,8 +612,9 @@ def optimal_design(loop: ClosedLoop, *, budget: float, objective: str = "A", par
     if not (np.isfinite(budget) and budget > 0):
         raise DesignError(f"budget = {budget} s: must be positive, in seconds")
     low_p, high_p = int(periods[0]), int(periods[1])
-    if not 2 <= low_p <= high_p:
-        raise DesignError(f"periods {periods}: need 2 <= fewest <= most (the fit needs two periods a step)")
+    if not MIN_PERIODS <= low_p <= high_p:
+        raise DesignError(f"periods {periods}: need {MIN_PERIODS} <= fewest <= most (the fit needs a step to span two "
+                          "whole periods between its first and last sample)")
     noise = noise or Noise()
     options = options or FitOptions()
     gains = gains or loop.gains
@@ -634,7 +662,7 @@ def optimal_design(loop: ClosedLoop, *, budget: float, objective: str = "A", par
             best = (current, a, counts)
     if best is None:
         raise DesignError(f"no design fits: no candidate step is safe (the CoP within {margin:g} m of the base of "
-                          f"support's edges) at amplitudes {list(amplitudes)} m with two periods within the "
+                          f"support's edges) at amplitudes {list(amplitudes)} m with {low_p} periods within the "
                           f"{budget:g} s budget; give a longer budget, smaller amplitudes or a smaller margin")
     current, a, counts = best
     used = np.flatnonzero(counts)
@@ -647,7 +675,7 @@ def optimal_design(loop: ClosedLoop, *, budget: float, objective: str = "A", par
                           "amplitude_m": float(amplitudes[a])})
     paper_value = _paper_value(value, frequencies, amplitudes, safe, high_p)
     return Design(protocol, steps, objective, parameters, current, paper_value, time.perf_counter() - started,
-                  candidates)
+                  candidates, infos)
 
 
 def _paper_value(value, frequencies, amplitudes, safe, high_p) -> float:
@@ -726,7 +754,8 @@ def _exchange(value, a, counts, allowed, duration, budget, low_p, high_p):
 
 
 def write_design(loop: ClosedLoop, out, *, budget: float, objective: str = "A", parameters=None,
-                 gains: Gains | None = None, amplitudes=DEFAULT_AMPLITUDES, margin: float = DEFAULT_MARGIN,
+                 gains: Gains | None = None, frequencies=None, periods=(MIN_PERIODS, 20), amplitudes=DEFAULT_AMPLITUDES,
+                 margin: float = DEFAULT_MARGIN,
                  noise: Noise | None = None, sample_rate: float = SAMPLE_RATE, prior: int = 1,
                  progress=None) -> dict:
     """The optimal design of ``budget`` seconds and its predicted standard errors beside the paper's
@@ -746,7 +775,7 @@ def write_design(loop: ClosedLoop, out, *, budget: float, objective: str = "A", 
         The subject.
     out : str or Path
         An existing folder.
-    budget, objective, parameters, gains, amplitudes, margin, noise, sample_rate, prior
+    budget, objective, parameters, gains, frequencies, periods, amplitudes, margin, noise, sample_rate, prior
         As [`optimal_design`][dipfit.design.optimal_design].
     progress : callable, optional
         ``progress(done, total, message)``.
@@ -769,8 +798,8 @@ def write_design(loop: ClosedLoop, out, *, budget: float, objective: str = "A", 
     noise = noise or Noise()
     gains = gains or loop.gains
     design = optimal_design(loop, budget=budget, objective=objective, parameters=parameters, gains=gains,
-                            amplitudes=amplitudes, margin=margin, noise=noise, sample_rate=sample_rate,
-                            prior=prior, progress=progress)
+                            frequencies=frequencies, periods=periods, amplitudes=amplitudes, margin=margin,
+                            noise=noise, sample_rate=sample_rate, prior=prior, progress=progress)
     offset = loop.standing_target(gains)
     protocol = replace(design.protocol, offset=offset)
     steps = design.steps.assign(offset_m=offset)

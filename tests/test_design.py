@@ -1,0 +1,237 @@
+"""dipfit.design: predicted standard errors from the fit's sensitivities, and optimal protocols.
+
+The checks: the covariance formula against Monte-Carlo least squares of a linear-Gaussian model
+(white and low-passed noise); the sensitivities against finite differences of the fit's own run;
+the analytic scalings (linear in the noise, one over the root of the periods); the ankle gains of
+a saturated anti-phase step reported structurally unidentifiable (and identifiable without the
+saturation); the exchange against a brute-force search; the files and the errors.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from dipfit import DIP, Body, ClosedLoop, chirp, stepped
+from dipfit.cli import main
+from dipfit.design import Noise, criterion, optimal_design, predict
+from dipfit.errors import DesignError, ProtocolError
+from dipfit.fitting import nlp
+from dipfit.fitting.assess import unknowns_jacobian
+from dipfit.fitting.problem import Bounds
+from dipfit.fitting.results import FitOptions
+from dipfit.fitting.solve import Problem, parameter_reference
+from dipfit.fitting.statistics import covariance
+from dipfit.io.trial import Trial
+from dipfit.metrics import butterworth
+from dipfit.protocols import read_protocol
+from dipfit.records import Record
+from dipfit.simulation import simulate
+
+
+@pytest.fixture(scope="module")
+def linear_loop():
+    return ClosedLoop(DIP(Body.paper_subject()), saturation=False)
+
+
+def test_the_covariance_of_least_squares_under_white_and_low_passed_noise_matches_monte_carlo():
+    """A linear model y = J b + noise (two angles, sample-major rows): the predicted covariance
+    against the scatter of the least-squares estimates over 400 noise draws (the low-pass applied
+    to a recording 2 s longer than the samples fitted, as a lab filters a whole trial). One column
+    varies at 8 Hz, above the 6 Hz low-pass: the white-noise formula would be wrong for it by far."""
+    rate, n = 100.0, 3000
+    t = np.arange(n) / rate
+    columns = [np.sin(2 * np.pi * 0.3 * t), np.cos(2 * np.pi * 0.45 * t + 0.3), np.sin(2 * np.pi * 8.0 * t)]
+    jacobian = np.zeros((2 * n, 3))
+    jacobian[0::2, 0], jacobian[1::2, 0] = columns[0], 0.5 * columns[1]
+    jacobian[0::2, 1], jacobian[1::2, 1] = 0.3 * columns[1], columns[0]
+    jacobian[0::2, 2], jacobian[1::2, 2] = columns[2], 0.2 * columns[2]
+    solve = np.linalg.pinv(jacobian)
+    rng = np.random.default_rng(7)
+    for noise in (Noise(0.1), Noise(0.1, lowpass_hz=6.0)):
+        sigma = np.radians(noise.sd_deg)
+        estimates = []
+        for _ in range(400):
+            e = rng.normal(0, sigma, (n + 400, 2))
+            if noise.lowpass_hz is not None:  # the whole recording filtered, longer than the protocol
+                e = butterworth(e, noise.lowpass_hz, rate, order=noise.order)
+            estimates.append(solve @ e[200:-200].ravel())
+        spread = np.std(estimates, axis=0, ddof=1)
+        noisy = noise.noisy_jacobian(jacobian, rate, (n,))
+        cov, _, undetermined = covariance(jacobian, np.zeros(2 * n), np.ones(3, bool), noisy_jacobian=noisy)
+        predicted = np.sqrt(np.diag(cov))
+        assert not undetermined.any()
+        # 400 draws: the spread's own relative error is 3.5 %.
+        np.testing.assert_allclose(spread, predicted, rtol=0.12)
+        white = sigma * np.sqrt(np.diag(np.linalg.inv(jacobian.T @ jacobian)))
+        if noise.lowpass_hz is not None:
+            assert spread[2] < 0.2 * white[2]  # the 8 Hz column: the filter removes its noise
+            np.testing.assert_allclose(spread[:2], white[:2], rtol=0.12)  # below the cut-off: as white
+
+
+def _step_problem(loop, protocol):
+    run = simulate(loop, protocol)
+    data = run.to_dataframe()[["time_s", "frequency_hz", "target_m", "ankle_rad", "hip_rad"]]
+    step = Trial(Path("twin"), data, loop.dip.body, 100.0, "test").fit_steps()[0]
+    fit_loop = loop.variant(memory="input")
+    record = Record.of_step(step)
+    p_ref = parameter_reference(fit_loop)
+    problem = Problem(fit_loop, [record], None, (), Bounds.physiological(loop.dip.body), FitOptions(), p_ref)
+    truth = fit_loop.parameter_vector(loop.gains)
+    nodes = np.vstack([run.q.T, run.dq.T])[:, : record.n]
+    w = problem.initial_w((truth / p_ref)[None, :], [nodes])
+    w[problem.layout.params[0]] = truth / p_ref
+    return problem, record, w, truth, p_ref
+
+
+def test_the_sensitivities_are_finite_differences_of_the_fits_own_run(linear_loop):
+    """Each gain's column of the Jacobian the prediction uses is the central difference of the fit's
+    single-shooting run (nlp.rollout) from the same initial state."""
+    problem, record, w, truth, p_ref = _step_problem(linear_loop, stepped([0.3], periods=3))
+    jacobian, _, nodes = unknowns_jacobian(problem, w)
+    x0 = nodes[0][:, 0]
+    for j in (0, 3, 5, 6):  # kp_ankle, kd_hip, stiffness_hip, damping_ankle
+        h = 1e-4 * truth[j]
+        up, down = truth.copy(), truth.copy()
+        up[j] += h
+        down[j] -= h
+        runs = [nlp.rollout(problem.loop, record, problem.inputs[0], x0, (p / p_ref)[None, :], tuple(p_ref))
+                for p in (up, down)]
+        fd = ((runs[0][0:2] - runs[1][0:2]) / (2 * h)).T.ravel()
+        column = jacobian[:, 4 + j]
+        np.testing.assert_allclose(column, fd, rtol=1e-4, atol=2e-5 * np.max(np.abs(fd)))
+
+
+def test_predicted_standard_errors_are_linear_in_the_noise(linear_loop):
+    short = predict(linear_loop, stepped([0.3], periods=4), mode="per-step")
+    noisier = predict(linear_loop, stepped([0.3], periods=4), mode="per-step", noise=Noise(0.2))
+    np.testing.assert_allclose(noisier.table.se, 2 * short.table.se, rtol=1e-9)
+    assert (short.table.flag == "ok").all()
+    longer = predict(linear_loop, stepped([0.3], periods=8), mode="per-step")
+    assert (longer.table.se.to_numpy() <= short.table.se.to_numpy() * (1 + 1e-9)).all()
+
+
+def test_a_sinusoids_steady_state_informs_four_combinations_of_the_gains_at_a_constant_rate(linear_loop):
+    """Without the saturation the loop is nearly linear: at one frequency its steady state is each
+    angle's amplitude and phase, four numbers. The information the periods add (8 to 16 against 4
+    to 8) grows linearly, and it lies in four directions of the eight gains; the other four come
+    from the step's transient only (more frequencies determine them, more periods do not)."""
+    design = optimal_design(linear_loop, budget=100, frequencies=(0.3,), periods=(3, 16), amplitudes=(0.05,),
+                            margin=0.0)
+    info = design.information[0, 0, 0]
+    early, late = info[8] - info[4], info[16] - info[8]
+    assert np.linalg.norm(late - 2 * early) < 0.02 * np.linalg.norm(late)
+    values = np.linalg.eigvalsh(late)[::-1]
+    assert values[4] < 0.15 * values[3]
+    assert values[:4].sum() > 0.999 * values.sum()
+
+
+def test_the_ankle_gains_of_a_saturated_anti_phase_step_are_structurally_unidentifiable(body):
+    """With the saturation, the 0.6 Hz step of a whole trial holds the ankle torque at its limit:
+    the ankle's active gains move nothing the data see. Reported not_identifiable with an infinite
+    standard error and a note, not as a huge number; the same steps without the saturation (at half
+    the amplitude, which that loop follows without falling) determine them."""
+    protocol = stepped([0.4, 0.6], periods=6)
+    saturated = predict(ClosedLoop(DIP(body)), protocol)
+    step = saturated.table[saturated.table.frequency_hz == 0.6].set_index("parameter")
+    assert step.loc["kp_ankle", "saturated"] > 0.9
+    for name in ("kp_ankle", "kd_ankle"):
+        assert step.loc[name, "flag"] == "not_identifiable"
+        assert np.isinf(step.loc[name, "se"])
+        assert "structurally unidentifiable" in step.loc[name, "note"]
+    assert step.loc["kp_hip", "flag"] == "ok"
+    free = predict(ClosedLoop(DIP(body), saturation=False), stepped([0.4, 0.6], periods=6, amplitude=0.05))
+    assert (free.table.flag == "ok").all()
+    assert np.isfinite(free.table.se).all()
+
+
+def test_the_whole_trial_prediction_times_the_take_over(body):
+    """The paper's protocol: the whole-trial fit estimates the mode change's time, and the
+    prediction gives its standard error (in seconds, finite and small)."""
+    prediction = predict(ClosedLoop(DIP(body)), stepped([0.25, 0.45], periods=6))
+    assert len(prediction.events) == 1
+    assert 0 < prediction.events.se_s.iloc[0] < 1.0
+    pooled = prediction.pooled()
+    assert list(pooled.parameter[:2]) == ["kp_ankle", "kp_hip"]
+    assert (pooled.se > 0).all()
+
+
+def test_the_exchange_reaches_the_brute_force_optimum_of_a_small_candidate_set(linear_loop):
+    frequencies, periods, budget = (0.2, 0.3, 0.4), (3, 6), 30.0
+    design = optimal_design(linear_loop, budget=budget, objective="A", frequencies=frequencies, periods=periods,
+                            amplitudes=(0.05,), margin=0.0)
+    info = design.information[0, 0]
+    index = tuple(range(8))
+    best = np.inf
+    for counts in itertools.product([0, 3, 4, 5, 6], repeat=3):
+        if sum(c / f for c, f in zip(counts, frequencies, strict=True)) > budget + 1e-9 or not any(counts):
+            continue
+        total = sum(info[f, c] for f, c in enumerate(counts) if c)
+        best = min(best, criterion(total, "A", index))
+    assert design.value == pytest.approx(best, rel=1e-9)
+    assert design.protocol.duration <= budget + 1e-9
+    assert list(design.steps.frequency_hz) == sorted(design.steps.frequency_hz)
+    assert (design.steps.periods >= 3).all()
+
+
+def test_design_refuses_what_it_cannot_compute(linear_loop):
+    with pytest.raises(DesignError, match="stepped protocol"):
+        predict(linear_loop, chirp())
+    with pytest.raises(DesignError, match="positive"):
+        Noise(-0.1)
+    with pytest.raises(DesignError, match="mode"):
+        predict(linear_loop, stepped([0.3], periods=3), mode="both")
+    with pytest.raises(DesignError, match="unknown parameters"):
+        predict(linear_loop, stepped([0.3], periods=3), shared=("kp_knee",))
+    with pytest.raises(DesignError, match="objective"):
+        optimal_design(linear_loop, budget=100, objective="E")
+    with pytest.raises(DesignError, match="--parameters"):
+        optimal_design(linear_loop, budget=100, objective="targeted")
+    with pytest.raises(DesignError, match="no design fits"):
+        optimal_design(linear_loop, budget=1.0, frequencies=(0.3,), periods=(3, 4), amplitudes=(0.05,))
+
+
+def test_read_protocol_reads_a_design_and_refuses_bad_tables(tmp_path):
+    good = tmp_path / "design.csv"
+    good.write_text("frequency_hz,periods,amplitude_m\n0.2,4,0.08\n0.5,6,0.08\n")
+    protocol = read_protocol(good)
+    assert protocol.frequencies == (0.2, 0.5)
+    assert protocol.boundaries == pytest.approx((0.0, 20.0, 32.0))
+    assert protocol.amplitude == 0.08
+    for text, match in [("frequency_hz,periods\n0.2,4\n", "no column amplitude_m"),
+                        ("frequency_hz,periods,amplitude_m\n0.2,4,0.08\n0.5,6,0.1\n", "amplitudes"),
+                        ("frequency_hz,periods,amplitude_m\n0.2,1,0.08\n", "at least 2 periods"),
+                        ("frequency_hz,periods,amplitude_m\n0.2,4,0.08\n0.2,4,0.08\n", "more than once")]:
+        bad = tmp_path / "bad.csv"
+        bad.write_text(text)
+        with pytest.raises(ProtocolError, match=match):
+            read_protocol(bad)
+
+
+def test_dipfit_design_writes_a_protocol_that_dipfit_simulate_runs(tmp_path, capsys):
+    out = tmp_path / "design"
+    assert main(["design", "--budget", "20", "--frequencies", "0.3,0.4", "--periods", "3,4", "--amplitudes", "0.05",
+                 "--out", str(out)]) == 0
+    steps = pd.read_csv(out / "design.csv")
+    assert steps.duration_s.sum() <= 20 + 1e-6
+    target = pd.read_csv(out / "target.csv")
+    assert np.allclose(np.diff(target.time_s), 0.01)
+    assert target.target_m.max() - target.target_m.min() == pytest.approx(0.10, abs=2e-3)
+    table = pd.read_csv(out / "predicted_se.csv")
+    assert list(table.columns[:3]) == ["parameter", "truth", "se_design"]
+    assert (table.se_paper > 0).all()
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["budget_s"] == 20
+    run = tmp_path / "run"
+    assert main(["simulate", "--protocol", str(out / "design.csv"), "--out", str(run)]) == 0
+    assert len(pd.read_csv(run / "steps.csv")) == len(steps)
+    # An impossible budget: one line, exit 2, nothing written.
+    failed = tmp_path / "failed"
+    assert main(["design", "--budget", "1", "--frequencies", "0.3", "--periods", "3,4", "--out", str(failed)]) == 2
+    assert "no design fits" in capsys.readouterr().err
+    assert not failed.exists() or not any(p for p in failed.iterdir() if not p.name.startswith("."))
