@@ -8,6 +8,7 @@ nav:
   - The model: model.md
   - The controller: controller.md
   - The fit: fit.md
+  - 'Plan the experiment': design.md
   - 'Tutorial: fit your own data': tutorial.md
   - Your own data: data.md
   - When things go wrong: failures.md

@@ -68,6 +68,8 @@ def run(out: Path, cases: list[dict], seeds: int, frequencies, periods: float, m
         loop = ClosedLoop(DIP(case["body"]), case["gains"])
         gains = loop.gains
         prediction = predict(loop, protocol, noise=case["noise"], mode=mode)
+        at_fit = predict(loop, protocol, noise=case["noise"], mode=mode, at="fit").table
+        at_fit = at_fit.set_index(["step", "parameter"])
         clean = simulate(loop, protocol)
         data = clean.to_dataframe()[["time_s", "frequency_hz", "target_m", "ankle_rad", "hip_rad"]]
         truth = gains.to_vector()
@@ -88,11 +90,12 @@ def run(out: Path, cases: list[dict], seeds: int, frequencies, periods: float, m
             for k, result in enumerate(table.results):
                 estimate = result.gains.to_vector() if result.success else np.full(8, np.nan)
                 for j, name in enumerate(GAIN_NAMES):
-                    p = predicted.loc[(k, name)]
+                    p, q = predicted.loc[(k, name)], at_fit.loc[(k, name)]
                     rows.append({"body": case["name"], "seed": seed, "step": k, "frequency_hz": result.frequency,
                                  "parameter": name, "truth": truth[j], "estimate": estimate[j],
                                  "se_fit": result.se[j] if result.success else np.nan,
-                                 "flag": result.flags[name], "se_predicted": p.se,
+                                 "flag": result.flags[name], "se_predicted": p.se, "se_predicted_fit": q.se,
+                                 "bias_predicted": q["at"] - truth[j],
                                  "flag_predicted": p.flag, "note_predicted": p.note, "mode": table.mode,
                                  "seconds": seconds})
             print(f"  seed {seed}: {sum(r.success for r in table.results)}/{len(table.results)} steps, {table.mode}, "
@@ -110,6 +113,7 @@ def summary(table: pd.DataFrame) -> pd.DataFrame:
         n = len(ok)
         spread = float(np.std(ok.estimate, ddof=1)) if n > 2 else np.nan
         predicted = float(group.se_predicted.iloc[0])
+        predicted_fit = float(group.se_predicted_fit.iloc[0])
         fitted = float(np.median(ok.se_fit)) if n else np.nan
         # 90 % interval of the spread ratio for a true ratio of 1 with n - 1 degrees of freedom.
         low, high = ((np.sqrt(chi2.ppf(0.05, n - 1) / (n - 1)), np.sqrt(chi2.ppf(0.95, n - 1) / (n - 1)))
@@ -119,6 +123,10 @@ def summary(table: pd.DataFrame) -> pd.DataFrame:
                     "se_predicted": predicted, "se_fit_median": fitted, "spread": spread,
                     "fit_over_predicted": fitted / predicted, "spread_over_predicted": spread / predicted,
                     "spread_interval_90": f"{low:.2f}-{high:.2f}",
+                    "se_predicted_fit": predicted_fit, "fit_over_predicted_fit": fitted / predicted_fit,
+                    "spread_over_predicted_fit": spread / predicted_fit,
+                    "bias_over_predicted": float(group.bias_predicted.iloc[0]) / predicted,
+                    "mean_error_over_predicted": float(np.mean(ok.estimate - ok.truth)) / predicted if n else np.nan,
                     "within_window": bool(WINDOW[0] <= fitted / predicted <= WINDOW[1]
                                           and WINDOW[0] <= spread / predicted <= WINDOW[1]),
                     "note_predicted": group.note_predicted.iloc[0]})
@@ -128,19 +136,24 @@ def summary(table: pd.DataFrame) -> pd.DataFrame:
 def markdown(result: pd.DataFrame, command: str) -> str:
     lines = [f"`{command}`", "",
              "| body | step [Hz] | gain | predicted | ok seeds | fitted SE / predicted | spread / predicted "
-             "(90 % if 1) | note |", "|---|---|---|---|---|---|---|---|"]
+             "(90 % if 1) | at the twin's fit: fitted, spread | note |", "|---|---|---|---|---|---|---|---|---|"]
     for _, r in result.iterrows():
         note = r.note_predicted if isinstance(r.note_predicted, str) else ""
         lines.append(f"| {r.body} | {r.frequency_hz:.2f} | {r.parameter} | {r.se_predicted:.3g} "
                      f"({r.flag_predicted}) | {r.ok_seeds}/{r.seeds} | {r.fit_over_predicted:.2f} | "
-                     f"{r.spread_over_predicted:.2f} ({r.spread_interval_90}) | {note} |")
+                     f"{r.spread_over_predicted:.2f} ({r.spread_interval_90}) | {r.fit_over_predicted_fit:.2f}, "
+                     f"{r.spread_over_predicted_fit:.2f} | {note} |")
     ok = result[result.flag_predicted == "ok"]
     fit_in = np.mean((ok.fit_over_predicted >= WINDOW[0]) & (ok.fit_over_predicted <= WINDOW[1]))
     spread_in = np.mean((ok.spread_over_predicted >= WINDOW[0]) & (ok.spread_over_predicted <= WINDOW[1]))
+    fit_in_at = np.mean((ok.fit_over_predicted_fit >= WINDOW[0]) & (ok.fit_over_predicted_fit <= WINDOW[1]))
+    spread_in_at = np.mean((ok.spread_over_predicted_fit >= WINDOW[0]) & (ok.spread_over_predicted_fit <= WINDOW[1]))
     lines += ["", f"Over the {len(ok)} step-gains predicted ok: fitted SE within {WINDOW[0]}-{WINDOW[1]} of the "
               f"prediction for {100 * fit_in:.0f} %, the spread for {100 * spread_in:.0f} %; median ratios "
               f"{np.nanmedian(ok.fit_over_predicted):.3f} (fitted) and {np.nanmedian(ok.spread_over_predicted):.3f} "
-              "(spread)."]
+              f"(spread). Predicted at the noise-free twin's fit: {100 * fit_in_at:.0f} % and {100 * spread_in_at:.0f} "
+              f"%; medians {np.nanmedian(ok.fit_over_predicted_fit):.3f} and "
+              f"{np.nanmedian(ok.spread_over_predicted_fit):.3f}."]
     return "\n".join(lines)
 
 

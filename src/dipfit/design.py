@@ -159,7 +159,13 @@ class Noise:
         return sigma * np.vstack(out)
 
     def describe(self) -> str:
-        """The noise in words, e.g. ``"0.1 deg white noise, 6 Hz low-pass"``."""
+        """The noise in words.
+
+        Returns
+        -------
+        str
+            For example ``"0.1 deg white noise, 6 Hz low-pass"``.
+        """
         lowpass = "" if self.lowpass_hz is None else f", {self.lowpass_hz:g} Hz low-pass"
         return f"{self.sd_deg:g} deg white noise{lowpass}"
 
@@ -170,7 +176,8 @@ class Prediction:
 
     table: pd.DataFrame
     """A row per step and parameter: ``step``, ``frequency_hz``, ``direction``, ``visit``,
-    ``parameter``, ``truth`` [SI], ``se`` [SI] (inf where not identifiable), ``relative_se``,
+    ``parameter``, ``truth`` [SI], ``at`` (where the sensitivities were evaluated [SI]: the truth,
+    or the noise-free twin's fit), ``se`` [SI] (inf where not identifiable), ``relative_se``,
     ``flag`` (``ok`` or ``not_identifiable``), ``shared``, ``saturated`` (the share of the step's
     samples with the ankle saturated) and ``note`` (why the fit may disagree)."""
     events: pd.DataFrame
@@ -185,12 +192,30 @@ class Prediction:
     extra: dict = field(default_factory=dict)
 
     def se(self, parameter: str) -> np.ndarray:
-        """The predicted standard errors [SI] of ``parameter`` at each step, in order."""
+        """The predicted standard errors of one parameter at each step.
+
+        Parameters
+        ----------
+        parameter : str
+            A name of ``table.parameter`` (``"kp_ankle"``, ...).
+
+        Returns
+        -------
+        numpy.ndarray
+            One per step, in order [SI]; inf where not identifiable.
+        """
         return self.table[self.table.parameter == parameter].se.to_numpy()
 
     def pooled(self) -> pd.DataFrame:
-        """Per parameter: the standard error of the steps' estimates pooled by inverse variance
-        (the identifiable steps: ``1 / sqrt(sum 1 / se^2)``; a shared parameter: its own)."""
+        """Per parameter: the standard error of the steps' estimates pooled by inverse variance.
+
+        Returns
+        -------
+        pandas.DataFrame
+            A row per parameter: ``parameter``, ``truth``, ``se`` (over the identifiable steps,
+            ``1 / sqrt(sum 1 / se^2)``; a shared parameter's own), ``relative_se``, ``ok_steps``,
+            ``steps``.
+        """
         rows = []
         for name, group in self.table.groupby("parameter", sort=False):
             ok = group[group.flag == "ok"]
@@ -259,15 +284,30 @@ def _saturated(run, step) -> float:
     return float(np.mean(np.abs(run.tau[index, 0] - np.asarray(nominal)[index, 0]) > SATURATED_NM))
 
 
-def _problem_prediction(fit_loop, records, schedule, shared_at, bounds, options, p_ref, truth, run, noise,
-                        sample_rate, timed_events):
-    """(covariance of the unknowns, undetermined mask, problem) of the fit's NLP at the truth."""
-    problem = Problem(fit_loop, records, schedule, shared_at, bounds, options, p_ref, timed_events)
-    s = np.tile(truth / p_ref, (problem.n_steps, 1))
-    w = problem.initial_w(s, [_states(run, r) for r in records])
-    # initial_w clips to the bounds: the truth itself, wherever it lies.
-    for k in range(problem.n_steps):
-        w[problem.layout.params[k]] = truth / p_ref
+def _problem_prediction(fit_loop, records, schedule, shared, bounds, options, p_ref, truth, run, noise,
+                        sample_rate, timed_events, at):
+    """(covariance of the unknowns, undetermined mask, problem, parameters per step [SI]) of the fit's
+    NLP at the truth, or (``at="fit"``) at the fit of the noise-free twin."""
+    if at == "fit":
+        from dipfit.fitting.api import fit_records
+
+        nodes = [_states(run, r) for r in records]
+        n_steps = sum(len(r.steps) for r in records)
+        _, problem, solved = fit_records(fit_loop, records, schedule=schedule, shared=shared, bounds=bounds,
+                                         options=options, starts=[np.tile(truth, (n_steps, 1))], nodes=nodes,
+                                         timed_events=timed_events)
+        w = solved.w
+        if problem.schedule is not None and problem.events:
+            problem.set_schedule(problem.schedule_of(w))
+    else:
+        problem = Problem(fit_loop, records, schedule, shared_index(fit_loop, shared), bounds, options, p_ref,
+                          timed_events)
+        s = np.tile(truth / p_ref, (problem.n_steps, 1))
+        w = problem.initial_w(s, [_states(run, r) for r in records])
+        # initial_w clips to the bounds: the truth itself, wherever it lies.
+        for k in range(problem.n_steps):
+            w[problem.layout.params[k]] = truth / p_ref
+    values = problem.params_of(w) * p_ref
     jacobian, _, _ = unknowns_jacobian(problem, w)
     if not np.all(np.isfinite(jacobian)):
         raise DesignError("the sensitivities of the twin's angles are not finite: its fitted model is unstable "
@@ -280,12 +320,12 @@ def _problem_prediction(fit_loop, records, schedule, shared_at, bounds, options,
     else:
         noisy = noise.noisy_jacobian(jacobian, sample_rate, tuple(r.n for r in records))
         cov, _, undetermined = covariance(jacobian, zero, free, noisy_jacobian=noisy)
-    return cov, undetermined, problem
+    return cov, undetermined, problem, values
 
 
 def predict(loop: ClosedLoop, protocol: Protocol, *, gains: Gains | None = None, noise: Noise | None = None,
             sample_rate: float = SAMPLE_RATE, mode: str = "whole-trial", shared=(), bounds: Bounds | None = None,
-            options: FitOptions | None = None) -> Prediction:
+            options: FitOptions | None = None, at: str = "truth") -> Prediction:
     """The standard errors the fit will give for a subject on a protocol, before anyone is recorded.
 
     Parameters
@@ -309,6 +349,11 @@ def predict(loop: ClosedLoop, protocol: Protocol, *, gains: Gains | None = None,
         The fit's bounds (default the body's physiological ones).
     options : FitOptions, optional
         The fit's options (its smooth saturation, whether the event times are estimated per step).
+    at : {"truth", "fit"}
+        Where the sensitivities are evaluated: at the subject's gains and states (default, no
+        solve), or at the fit of the noise-free twin (one solve: the values the fit's estimates
+        scatter around where its smooth saturation does not reproduce the twin's exactly, the
+        table's ``at`` column; its difference from ``truth`` is the fit's bias).
 
     Returns
     -------
@@ -337,6 +382,8 @@ def predict(loop: ClosedLoop, protocol: Protocol, *, gains: Gains | None = None,
     options = options or FitOptions()
     if mode not in ("whole-trial", "per-step"):
         raise DesignError(f"mode = {mode!r}: choose 'whole-trial' or 'per-step'")
+    if at not in ("truth", "fit"):
+        raise DesignError(f"at = {at!r}: choose 'truth' or 'fit'")
     fit_loop = _fitting_loop(loop, options)
     names = fit_loop.parameter_names
     unknown = [n for n in shared if n not in names]
@@ -360,8 +407,8 @@ def predict(loop: ClosedLoop, protocol: Protocol, *, gains: Gains | None = None,
         groups = [([Record.of_step(step, schedule)], [k], options.profile_events) for k, step in enumerate(steps)]
         records = None
     for recs, indices, timed in groups:
-        cov, undetermined, problem = _problem_prediction(
-            fit_loop, recs, schedule, shared_at, bounds, options, p_ref, truth, run, noise, sample_rate, timed)
+        cov, undetermined, problem, values = _problem_prediction(
+            fit_loop, recs, schedule, tuple(shared), bounds, options, p_ref, truth, run, noise, sample_rate, timed, at)
         n_x0 = 4 * len(recs)
         for local, k in enumerate(indices):
             step = steps[k]
@@ -378,13 +425,14 @@ def predict(loop: ClosedLoop, protocol: Protocol, *, gains: Gains | None = None,
                                  "determine (rank test)")
                 elif weak:
                     notes.append(f"predicted relative SE above {MAX_RELATIVE_SE:.0%}")
-                elif min(value - lower[j], upper[j] - value) < NEAR_BOUND_SE * se[j]:
+                elif min(values[local, j] - lower[j], upper[j] - values[local, j]) < NEAR_BOUND_SE * se[j]:
                     notes.append(f"truth within {NEAR_BOUND_SE:g} SE of a bound: the fit may end on it (at_bound)")
                 if saturated > 0 and not structural:
                     notes.append(f"ankle saturated {saturated:.0%} of the step: the cost bends there, the fit's "
                                  "profile check may widen the SE")
                 rows.append({"step": k, "frequency_hz": step.frequency, "direction": step.direction,
                              "visit": step.visit, "parameter": name, "truth": value,
+                             "at": float(values[local, j]),
                              "se": np.inf if structural else float(se[j]),
                              "relative_se": np.inf if structural else float(se[j] / abs(value)),
                              "flag": "not_identifiable" if structural or weak else "ok",
@@ -468,7 +516,7 @@ def _candidate(loop, gains, frequency, amplitude, max_periods, sample_rate, nois
     marginalised over its initial state and event times, relative to the truth; safe; CoP range)."""
     protocol = stepped([frequency], periods=max_periods, amplitude=amplitude)
     run = simulate(loop, protocol, gains=gains, sample_rate=sample_rate, substeps=_substeps(sample_rate))
-    low, high = run.heel + margin, run.toe - margin
+    low, high = run.heel + margin - 1e-6, run.toe - margin + 1e-6  # 1 um: the saturation's own edge
     cop_min, cop_max = (float(np.min(run.cop)), float(np.max(run.cop))) if run.cop.size else (np.nan, np.nan)
     safe = bool(run.success and cop_min >= low and cop_max <= high)
     info = np.zeros((max_periods + 1, 8, 8))

@@ -35,7 +35,7 @@ from dipfit.integrate import STIFFNESS_STRIDE_S, stiff_mode
 from dipfit.parallel import fork_map
 from dipfit.records import Record, Step
 
-__all__: list[str] = []
+__all__ = ["unknowns_jacobian"]
 
 
 #: Residual RMS [deg] below which a step's data count as noiseless: no motion capture resolves

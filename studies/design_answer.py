@@ -1,0 +1,141 @@
+"""How far the paper's protocol is from the best one for the passive stiffnesses: measured by design.
+
+For each body (the paper's subject and bodies drawn as in ``studies/design_validation.py``):
+
+1. the predicted standard errors of the stiffnesses (ankle and hip) from the paper's protocol
+   (12 steps of 10 periods, 0.10 m, 436 s), pooled over the steps (the whole-trial fit with the
+   gains shared: ``dipfit.design.predict(..., shared=GAIN_NAMES)``);
+2. the targeted design of the stiffnesses in the paper's 436 s (``optimal_design``, the CoP kept
+   inside the base of support as the paper's protocol keeps it: ``--margin 0``), and its
+   predicted standard errors (the designed protocol simulated and predicted as a whole);
+3. the shortest budget among ``--budgets`` whose design reaches the paper's precision for both;
+4. with ``--seeds N``: the Monte-Carlo confirmation, N noisy twins of the paper's protocol and of
+   the 436 s design fitted whole-trial with the gains shared, the spread of the stiffness
+   estimates against the prediction.
+
+Writes ``design_answer.csv`` and ``summary.md`` into ``--out``. Run:
+``python studies/design_answer.py [--bodies 3] [--seeds 0] [--out study-design-answer]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from dipfit import DIP, ClosedLoop, stepped
+from dipfit.controller import GAIN_NAMES
+from dipfit.design import optimal_design, predict
+from dipfit.fitting import fit
+from dipfit.io.trial import Trial
+from dipfit.simulation import simulate
+
+TARGET = ("stiffness_ankle", "stiffness_hip")
+NOISE_SEED = 2026
+
+
+def _bodies(count: int) -> list[dict]:
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("design_validation", Path(__file__).with_name("design_validation.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.bodies(count)
+
+
+def pooled_se(loop, protocol, noise) -> pd.Series:
+    return predict(loop, protocol, noise=noise, shared=GAIN_NAMES).pooled().set_index("parameter").se
+
+
+def monte_carlo(loop, protocol, noise, seeds: int, body_index: int, tag: int) -> np.ndarray:
+    """Stiffness estimates (seeds, 2) of noisy twins fitted whole-trial with the gains shared."""
+    clean = simulate(loop, protocol)
+    data = clean.to_dataframe()[["time_s", "frequency_hz", "target_m", "ankle_rad", "hip_rad"]]
+    out = []
+    for seed in range(seeds):
+        rng = np.random.default_rng([NOISE_SEED, body_index, tag, seed])
+        noisy = data.copy()
+        noisy[["ankle_rad", "hip_rad"]] = data[["ankle_rad", "hip_rad"]].to_numpy() + rng.normal(
+            0, np.radians(noise.sd_deg), (len(data), 2))
+        trial = Trial(Path(f"twin-{body_index}-{tag}-{seed}"), noisy, loop.dip.body, 100.0, "design twin")
+        started = time.perf_counter()
+        table = fit(trial, mode="whole-trial", shared=GAIN_NAMES, progress=False)
+        first = table.results[0]
+        values = [first.gains.to_vector()[GAIN_NAMES.index(n)] if first.success else np.nan for n in TARGET]
+        print(f"    seed {seed}: {table.mode}, {time.perf_counter() - started:.0f} s, "
+              f"{', '.join(f'{v:.2f}' for v in values)}", flush=True)
+        out.append(values)
+    return np.array(out)
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--bodies", type=int, default=3)
+    parser.add_argument("--seeds", type=int, default=0, help="Monte-Carlo twins per protocol (default none)")
+    parser.add_argument("--budgets", default="100,150,200,300", help="budgets [s] tried for the paper's precision")
+    parser.add_argument("--margin", type=float, default=0.0)
+    parser.add_argument("--out", default="study-design-answer")
+    args = parser.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    budgets = [float(b) for b in args.budgets.split(",")]
+    rows = []
+    for b, case in enumerate(_bodies(args.bodies)):
+        loop = ClosedLoop(DIP(case["body"]), case["gains"])
+        noise = case["noise"]
+        started = time.perf_counter()
+        paper = pooled_se(loop, stepped(), noise)
+        design = optimal_design(loop, budget=436.0, objective="targeted", parameters=TARGET, margin=args.margin,
+                                noise=noise)
+        designed = pooled_se(loop, design.protocol, noise)
+        shortest = None
+        for budget in budgets:
+            short = optimal_design(loop, budget=budget, objective="targeted", parameters=TARGET, margin=args.margin,
+                                   noise=noise)
+            se = pooled_se(loop, short.protocol, noise)
+            if all(se[n] <= paper[n] for n in TARGET):
+                shortest = (budget, short, se)
+                break
+        row = {"body": case["name"], "noise": noise.describe(),
+               "design_436": "; ".join(f"{f:g} Hz x {p}" for f, p in zip(design.steps.frequency_hz,
+                                                                         design.steps.periods, strict=True)),
+               "design_amplitude_m": design.protocol.amplitude, "design_seconds": design.seconds,
+               "shortest_budget_s": shortest[0] if shortest else np.nan,
+               "shortest_design": ("; ".join(f"{f:g} Hz x {p}" for f, p in zip(shortest[1].steps.frequency_hz,
+                                                                               shortest[1].steps.periods, strict=True))
+                                   + f" at {shortest[1].protocol.amplitude:g} m") if shortest else ""}
+        for n in TARGET:
+            row[f"{n}_paper_se"] = paper[n]
+            row[f"{n}_design_se"] = designed[n]
+            row[f"{n}_gain"] = paper[n] / designed[n]
+            row[f"{n}_shortest_se"] = shortest[2][n] if shortest else np.nan
+        print(f"{case['name']}: {time.perf_counter() - started:.0f} s; paper {paper[list(TARGET)].round(3).tolist()}, "
+              f"design {designed[list(TARGET)].round(3).tolist()} ({row['design_436']} at "
+              f"{design.protocol.amplitude:g} m); the paper's precision in {row['shortest_budget_s']} s", flush=True)
+        if args.seeds:
+            for tag, (name, protocol, predicted) in enumerate([("paper", stepped(), paper),
+                                                                ("design", design.protocol, designed)]):
+                print(f"  Monte-Carlo, {name} protocol:", flush=True)
+                estimates = monte_carlo(loop, protocol, noise, args.seeds, b, tag)
+                for j, n in enumerate(TARGET):
+                    row[f"{n}_{name}_spread"] = float(np.nanstd(estimates[:, j], ddof=1))
+                    row[f"{n}_{name}_spread_over_predicted"] = row[f"{n}_{name}_spread"] / predicted[n]
+        rows.append(row)
+        pd.DataFrame(rows).to_csv(out / "design_answer.csv", index=False)
+    table = pd.DataFrame(rows)
+    lines = ["| body | SE paper (ankle, hip) [N m/rad] | SE design 436 s | gain | design | paper's precision in |",
+             "|---|---|---|---|---|---|"]
+    for _, r in table.iterrows():
+        lines.append(f"| {r.body} | {r.stiffness_ankle_paper_se:.3g}, {r.stiffness_hip_paper_se:.3g} | "
+                     f"{r.stiffness_ankle_design_se:.3g}, {r.stiffness_hip_design_se:.3g} | "
+                     f"{r.stiffness_ankle_gain:.2f}, {r.stiffness_hip_gain:.2f} | {r.design_436} at "
+                     f"{r.design_amplitude_m:g} m | {r.shortest_budget_s:g} s ({r.shortest_design}) |")
+    (out / "summary.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
