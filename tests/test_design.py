@@ -235,3 +235,23 @@ def test_dipfit_design_writes_a_protocol_that_dipfit_simulate_runs(tmp_path, cap
     assert main(["design", "--budget", "1", "--frequencies", "0.3", "--periods", "3,4", "--out", str(failed)]) == 2
     assert "no design fits" in capsys.readouterr().err
     assert not failed.exists() or not any(p for p in failed.iterdir() if not p.name.startswith("."))
+
+
+@pytest.mark.slow
+def test_predicted_standard_errors_match_the_fits_of_noisy_twins(tmp_path):
+    """studies/design_validation.py on the paper's subject, 12 seeds, an unsaturated 0.2 Hz step
+    and a saturated 0.5 Hz one (per-step fits): the median fitted standard error of every ok gain
+    within 0.8-1.25 of the prediction at the twin's fit, the spread of the estimates within the
+    wider window its 12-seed sampling error allows (0.6-1.5)."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "studies" / "design_validation.py"
+    spec = importlib.util.spec_from_file_location("design_validation", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    table = module.run(tmp_path, module.bodies(1), 12, [0.2, 0.5], 6, "per-step")
+    result = module.summary(table)
+    ok = result[(result.flag_predicted == "ok") & (result.ok_seeds >= 10)]
+    assert len(ok) >= 14
+    assert ok.fit_over_predicted_fit.between(0.8, 1.25).all()
+    assert ok.spread_over_predicted_fit.between(0.6, 1.5).all()

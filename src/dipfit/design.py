@@ -45,7 +45,7 @@ from dipfit.controller import ClosedLoop, Gains, GivenShare, Takeover
 from dipfit.errors import DesignError, DipfitError
 from dipfit.fitting.assess import unknowns_jacobian
 from dipfit.fitting.problem import Bounds, estimate_schedule
-from dipfit.fitting.results import FitOptions
+from dipfit.fitting.results import SUCCESS_STATUSES, FitOptions
 from dipfit.fitting.solve import Problem, parameter_reference, shared_index
 from dipfit.fitting.statistics import MAX_RELATIVE_SE, covariance
 from dipfit.io.trial import Trial
@@ -286,8 +286,9 @@ def _saturated(run, step) -> float:
 
 def _problem_prediction(fit_loop, records, schedule, shared, bounds, options, p_ref, truth, run, noise,
                         sample_rate, timed_events, at):
-    """(covariance of the unknowns, undetermined mask, problem, parameters per step [SI]) of the fit's
-    NLP at the truth, or (``at="fit"``) at the fit of the noise-free twin."""
+    """(covariance of the unknowns, undetermined mask, problem, parameters per step [SI], a note) of
+    the fit's NLP at the truth, or (``at="fit"``) at the fit of the noise-free twin (at the truth,
+    with the note saying why, where that fit fails)."""
     if at == "fit":
         from dipfit.fitting.api import fit_records
 
@@ -308,7 +309,13 @@ def _problem_prediction(fit_loop, records, schedule, shared, bounds, options, p_
         for k in range(problem.n_steps):
             w[problem.layout.params[k]] = truth / p_ref
     values = problem.params_of(w) * p_ref
-    jacobian, _, _ = unknowns_jacobian(problem, w)
+    jacobian, _, _ = unknowns_jacobian(problem, w, finite=bool(np.all(np.isfinite(w))))
+    if at == "fit" and not (solved.status in SUCCESS_STATUSES and np.all(np.isfinite(jacobian))):
+        # The noise-free twin's fit failed or ended where its model is unstable: the truth instead.
+        cov, undetermined, problem, values, _ = _problem_prediction(
+            fit_loop, records, schedule, shared, bounds, options, p_ref, truth, run, noise, sample_rate,
+            timed_events, "truth")
+        return cov, undetermined, problem, values, f"the noise-free twin's fit ended {solved.status}: at the truth"
     if not np.all(np.isfinite(jacobian)):
         raise DesignError("the sensitivities of the twin's angles are not finite: its fitted model is unstable "
                           "on this protocol; give a smaller amplitude or other frequencies")
@@ -320,7 +327,7 @@ def _problem_prediction(fit_loop, records, schedule, shared, bounds, options, p_
     else:
         noisy = noise.noisy_jacobian(jacobian, sample_rate, tuple(r.n for r in records))
         cov, _, undetermined = covariance(jacobian, zero, free, noisy_jacobian=noisy)
-    return cov, undetermined, problem, values
+    return cov, undetermined, problem, values, ""
 
 
 def predict(loop: ClosedLoop, protocol: Protocol, *, gains: Gains | None = None, noise: Noise | None = None,
@@ -353,7 +360,8 @@ def predict(loop: ClosedLoop, protocol: Protocol, *, gains: Gains | None = None,
         Where the sensitivities are evaluated: at the subject's gains and states (default, no
         solve), or at the fit of the noise-free twin (one solve: the values the fit's estimates
         scatter around where its smooth saturation does not reproduce the twin's exactly, the
-        table's ``at`` column; its difference from ``truth`` is the fit's bias).
+        table's ``at`` column; its difference from ``truth`` is the fit's bias). Where that fit
+        fails, the truth, and the note says so.
 
     Returns
     -------
@@ -407,7 +415,7 @@ def predict(loop: ClosedLoop, protocol: Protocol, *, gains: Gains | None = None,
         groups = [([Record.of_step(step, schedule)], [k], options.profile_events) for k, step in enumerate(steps)]
         records = None
     for recs, indices, timed in groups:
-        cov, undetermined, problem, values = _problem_prediction(
+        cov, undetermined, problem, values, where = _problem_prediction(
             fit_loop, recs, schedule, tuple(shared), bounds, options, p_ref, truth, run, noise, sample_rate, timed, at)
         n_x0 = 4 * len(recs)
         for local, k in enumerate(indices):
@@ -419,7 +427,7 @@ def predict(loop: ClosedLoop, protocol: Protocol, *, gains: Gains | None = None,
                 structural = bool(undetermined[index[j]])
                 value = float(truth[j])
                 weak = not structural and not se[j] <= MAX_RELATIVE_SE * abs(value)
-                notes = []
+                notes = [where] if where else []
                 if structural:
                     notes.append("structurally unidentifiable: a direction of the information the data do not "
                                  "determine (rank test)")
