@@ -139,3 +139,28 @@ def main(argv=None) -> None:
 
 if __name__ == "__main__":
     main()
+
+
+def figure(path: Path) -> None:
+    """docs/img/design_paper_se.png: the paper's protocol's predicted relative standard errors per
+    step (whole-trial fit, the paper's subject, 0.1 deg white noise), not-identifiable marked."""
+    from matplotlib.figure import Figure
+
+    from dipfit import Body
+
+    loop = ClosedLoop(DIP(Body.paper_subject()))
+    table = predict(loop, stepped()).table
+    fig = Figure(figsize=(9, 4.2), layout="constrained")
+    ax = fig.add_subplot()
+    top = 1.0
+    for name, group in table.groupby("parameter", sort=False):
+        shown = group.relative_se.replace(np.inf, np.nan)
+        line, = ax.semilogy(group.frequency_hz, 100 * shown, "o-", label=name, ms=4)
+        gone = group[~np.isfinite(group.relative_se)]
+        if len(gone):
+            ax.plot(gone.frequency_hz, np.full(len(gone), 100 * top), "x", color=line.get_color(), ms=8)
+    ax.set_xlabel("step frequency [Hz]")
+    ax.set_ylabel("predicted standard error [% of the value]")
+    ax.set_title("The paper's protocol, its subject, 0.1 deg of noise: x = structurally unidentifiable")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    fig.savefig(path, dpi=110)

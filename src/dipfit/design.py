@@ -865,7 +865,12 @@ def write_design(loop: ClosedLoop, out, *, budget: float, objective: str = "A", 
     if progress is not None:
         progress(0, 0, "predicted standard errors of the design and of the paper's protocol")
     mine = predict(loop, protocol, gains=gains, noise=noise, sample_rate=sample_rate, shared=GAIN_NAMES).pooled()
-    paper = predict(loop, stepped(), gains=gains, noise=noise, sample_rate=sample_rate, shared=GAIN_NAMES).pooled()
+    try:
+        paper = predict(loop, stepped(), gains=gains, noise=noise, sample_rate=sample_rate, shared=GAIN_NAMES).pooled()
+        paper_note = ""
+    except DesignError as exc:  # the paper's protocol is not the design's: its twin may fall
+        paper = mine.assign(se=np.nan, relative_se=np.nan)
+        paper_note = str(exc)
     per_step = predict(loop, protocol, gains=gains, noise=noise, sample_rate=sample_rate)
     table = pd.DataFrame({"parameter": mine.parameter, "truth": mine.truth, "se_design": mine.se,
                           "relative_se_design": mine.relative_se, "se_paper": paper.se,
@@ -880,6 +885,7 @@ def write_design(loop: ClosedLoop, out, *, budget: float, objective: str = "A", 
         "paper_criterion": design.paper_value, "amplitude_m": float(protocol.amplitude), "offset_m": float(offset),
         "margin_m": float(margin), "noise": noise.describe(), "sample_rate_hz": float(sample_rate),
         "prior_members": int(prior), "steps": len(design.steps), "seconds": design.seconds,
+        "paper_note": paper_note,
         "paper_steps_unsafe_hz": [float(f) for f in design.candidates[
             (~design.candidates.safe) & np.isclose(design.candidates.amplitude_m, 0.10)
             & design.candidates.frequency_hz.isin(PAPER_FREQUENCIES)].frequency_hz],
