@@ -34,6 +34,7 @@ low-pass ``F`` (the Jacobian is passed through the same filter: ``J^T Sigma J = 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -54,9 +55,20 @@ from dipfit.records import Record
 from dipfit.simulation import SAMPLE_RATE, simulate
 
 __all__ = [
-    "CRITERIA", "DEFAULT_AMPLITUDES", "DEFAULT_MARGIN", "DESIGN_FILES", "MIN_PERIODS", "NEAR_BOUND_SE", "Design",
+    "CRITERIA",
+    "DEFAULT_AMPLITUDES",
+    "DEFAULT_MARGIN",
+    "DESIGN_FILES",
+    "MIN_PERIODS",
+    "NEAR_BOUND_SE",
+    "TRUNCATED_SHARE",
+    "Design",
     "Noise",
-    "Prediction", "criterion", "optimal_design", "predict", "write_design",
+    "Prediction",
+    "criterion",
+    "optimal_design",
+    "predict",
+    "write_design",
 ]
 
 #: The files ``dipfit design`` writes ([`write_design`][dipfit.design.write_design]).
@@ -66,6 +78,9 @@ DESIGN_FILES = ("design.csv", "target.csv", "predicted_se.csv", "predicted_steps
 #: A truth within this many predicted standard errors of a bound: the fit will often end on the
 #: bound there (``at_bound``), and the spread of its estimates is narrower than predicted.
 NEAR_BOUND_SE = 2.0
+#: Share of the fits expected to flag a parameter not_identifiable (its estimate small against its
+#: standard error) above which the prediction notes that the ok estimates are a truncated sample.
+TRUNCATED_SHARE = 0.05
 #: Target amplitudes the design may choose [m]: within the comfortable range of a standing
 #: subject's head excursions (the paper's 0.10 m in the middle).
 DEFAULT_AMPLITUDES = (0.06, 0.08, 0.10, 0.12)
@@ -435,6 +450,14 @@ def predict(loop: ClosedLoop, protocol: Protocol, *, gains: Gains | None = None,
                     notes.append(f"predicted relative SE above {MAX_RELATIVE_SE:.0%}")
                 elif min(values[local, j] - lower[j], upper[j] - values[local, j]) < NEAR_BOUND_SE * se[j]:
                     notes.append(f"truth within {NEAR_BOUND_SE:g} SE of a bound: the fit may end on it (at_bound)")
+                if not structural and not weak:
+                    # The fit flags an estimate whose SE exceeds MAX_RELATIVE_SE of it: estimates below
+                    # se / MAX_RELATIVE_SE, a share Phi((se / MAX_RELATIVE_SE - |truth|) / se) of them.
+                    share = 0.5 * math.erfc((abs(value) - se[j] / MAX_RELATIVE_SE) / (se[j] * math.sqrt(2)))
+                    if share > TRUNCATED_SHARE:
+                        notes.append(f"the fit will call it not_identifiable in about {share:.0%} of trials (its "
+                                     "smaller estimates): the ok estimates are a truncated sample, their spread "
+                                     "narrower than predicted")
                 if saturated > 0 and not structural:
                     notes.append(f"ankle saturated {saturated:.0%} of the step: the cost bends there, the fit's "
                                  "profile check may widen the SE")
