@@ -50,11 +50,12 @@ def pooled_se(loop, protocol, noise) -> pd.Series:
     return predict(loop, protocol, noise=noise, shared=GAIN_NAMES).pooled().set_index("parameter").se
 
 
-def monte_carlo(loop, protocol, noise, seeds: int, body_index: int, tag: int) -> np.ndarray:
-    """Stiffness estimates (seeds, 2) of noisy twins fitted whole-trial with the gains shared."""
+def monte_carlo(loop, protocol, noise, seeds: int, body_index: int, tag: int) -> tuple[np.ndarray, np.ndarray]:
+    """Stiffness estimates and their fitted standard errors (seeds, 2) of noisy twins fitted
+    whole-trial with the gains shared."""
     clean = simulate(loop, protocol)
     data = clean.to_dataframe()[["time_s", "frequency_hz", "target_m", "ankle_rad", "hip_rad"]]
-    out = []
+    out, ses = [], []
     for seed in range(seeds):
         rng = np.random.default_rng([NOISE_SEED, body_index, tag, seed])
         noisy = data.copy()
@@ -65,10 +66,11 @@ def monte_carlo(loop, protocol, noise, seeds: int, body_index: int, tag: int) ->
         table = fit(trial, mode="whole-trial", shared=GAIN_NAMES, progress=False)
         first = table.results[0]
         values = [first.gains.to_vector()[GAIN_NAMES.index(n)] if first.success else np.nan for n in TARGET]
+        ses.append([first.se[GAIN_NAMES.index(n)] if first.success else np.nan for n in TARGET])
         print(f"    seed {seed}: {table.mode}, {time.perf_counter() - started:.0f} s, "
               f"{', '.join(f'{v:.2f}' for v in values)}", flush=True)
         out.append(values)
-    return np.array(out)
+    return np.array(out), np.array(ses)
 
 
 def main(argv=None) -> None:
@@ -119,8 +121,9 @@ def main(argv=None) -> None:
             for tag, (name, protocol, predicted) in enumerate([("paper", stepped(), paper),
                                                                 ("design", design.protocol, designed)]):
                 print(f"  Monte-Carlo, {name} protocol:", flush=True)
-                estimates = monte_carlo(loop, protocol, noise, args.seeds, b, tag)
+                estimates, fitted = monte_carlo(loop, protocol, noise, args.seeds, b, tag)
                 for j, n in enumerate(TARGET):
+                    row[f"{n}_{name}_fitted_se"] = float(np.nanmedian(fitted[:, j]))
                     row[f"{n}_{name}_spread"] = float(np.nanstd(estimates[:, j], ddof=1))
                     row[f"{n}_{name}_spread_over_predicted"] = row[f"{n}_{name}_spread"] / predicted[n]
         rows.append(row)

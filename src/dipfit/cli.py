@@ -204,6 +204,8 @@ def _design_command(args: argparse.Namespace) -> int:
     gains = load_gains(args.gains) if args.gains else None
     if args.objective == "targeted" and not args.parameters:
         raise CommandError("--objective targeted needs --parameters (for example stiffness_ankle,stiffness_hip)")
+    if not (args.rate >= 50):  # NaN too; the fit needs at most 0.02 s between samples (50 Hz)
+        raise CommandError(f"--rate {args.rate:g} Hz: give the lab's sampling rate, at least 50 Hz (the fit's limit)")
     noise = Noise(args.noise_sd, args.lowpass)
     loop = ClosedLoop(DIP(body), gains)
     inputs = [Path(p) for p in (args.subject, args.gains) if p]
