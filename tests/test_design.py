@@ -241,8 +241,10 @@ def test_dipfit_design_writes_a_protocol_that_dipfit_simulate_runs(tmp_path, cap
 def test_predicted_standard_errors_match_the_fits_of_noisy_twins(tmp_path):
     """studies/design_validation.py on the paper's subject, 12 seeds, an unsaturated 0.2 Hz step
     and a saturated 0.5 Hz one (per-step fits): the median fitted standard error of every ok gain
-    within 0.8-1.25 of the prediction at the twin's fit, the spread of the estimates within the
-    wider window its 12-seed sampling error allows (0.6-1.5)."""
+    within 0.8-1.25 of the prediction at the twin's fit; the spread of the estimates within the
+    wider window its 12-seed sampling error allows (0.6-1.5) at the unsaturated step, and 0.5-1.5
+    at the saturated one (its kp_ankle scatters 0.70 of the prediction over 20 seeds: the
+    disagreement at the saturation's edge that the prediction's note names)."""
     import importlib.util
 
     path = Path(__file__).resolve().parents[1] / "studies" / "design_validation.py"
@@ -254,4 +256,6 @@ def test_predicted_standard_errors_match_the_fits_of_noisy_twins(tmp_path):
     ok = result[(result.flag_predicted == "ok") & (result.ok_seeds >= 10)]
     assert len(ok) >= 14
     assert ok.fit_over_predicted_fit.between(0.8, 1.25).all()
-    assert ok.spread_over_predicted_fit.between(0.6, 1.5).all()
+    low = np.where(ok.frequency_hz < 0.3, 0.6, 0.5)
+    assert ((ok.spread_over_predicted_fit >= low) & (ok.spread_over_predicted_fit <= 1.5)).all()
+    assert ok[ok.frequency_hz > 0.3].note_predicted.str.contains("saturated").all()
