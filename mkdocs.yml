@@ -9,6 +9,7 @@ nav:
   - The controller: controller.md
   - The fit: fit.md
   - The report: report.md
+  - 'Plan the experiment': design.md
   - 'Tutorial: fit your own data': tutorial.md
   - Your own data: data.md
   - When things go wrong: failures.md

@@ -217,6 +217,8 @@ STAGES = (
     ("dipfit.analysis",),
     ("dipfit.records", "dipfit.io"),
     ("dipfit.fitting",),
+    # Predicted standard errors and optimal protocols: the fit's sensitivities on a simulated twin.
+    ("dipfit.design",),
     ("dipfit.studies",),
     # The report reads fit folders and cohorts (files), analyses a trial again and draws with plots.
     ("dipfit.report",),
