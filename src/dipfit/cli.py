@@ -281,10 +281,16 @@ def _simulate(args: argparse.Namespace, figures) -> int:
     stepped = args.protocol == "stepped" or args.protocol.endswith(".csv")
     produces = PRODUCES["simulate-stepped" if stepped else "simulate-chirp"]
     with output_folder(args.out, inputs=inputs, produces=produces) as staging:
-        summary = run_simulation(body, staging, protocol=args.protocol, gains=gains,
-                                 saturation=not args.no_saturation, strategy=args.strategy, bos=args.bos,
-                                 passive=args.passive, protocol_options=options, figures=figures,
-                                 subject=str(subject.entry.get("id") or "") if subject is not None else "")
+        try:
+            summary = run_simulation(body, staging, protocol=args.protocol, gains=gains,
+                                     saturation=not args.no_saturation, strategy=args.strategy, bos=args.bos,
+                                     passive=args.passive, protocol_options=options, figures=figures,
+                                     subject=str(subject.entry.get("id") or "") if subject is not None else "")
+        except BaseException:
+            # The figure worker stops before the staging folder is removed: a figure it saved
+            # while the folder went would leave the folder, and --out, behind.
+            figures.abort()
+            raise
     _print_summary(summary, args.out)
     return 0
 
