@@ -227,6 +227,12 @@ def test_dipfit_design_writes_a_protocol_that_dipfit_simulate_runs(tmp_path, cap
     assert (table.se_paper > 0).all()
     summary = json.loads((out / "summary.json").read_text())
     assert summary["budget_s"] == 20
+    # The design as one sequence, simulated here from its own file: the summary's CoP extremes
+    # and verdict against the 5 mm default margin.
+    whole = simulate(ClosedLoop(DIP(Body.paper_subject())), read_protocol(out / "design.csv"))
+    assert summary["sequence_cop_m"] == pytest.approx([whole.cop.min(), whole.cop.max()], abs=1e-9)
+    inside = whole.heel + 0.005 - 1e-6 <= whole.cop.min() and whole.cop.max() <= whole.toe - 0.005 + 1e-6
+    assert summary["sequence_safe"] is bool(whole.success and inside)
     run = tmp_path / "run"
     assert main(["simulate", "--protocol", str(out / "design.csv"), "--out", str(run)]) == 0
     assert len(pd.read_csv(run / "steps.csv")) == len(steps)

@@ -218,6 +218,12 @@ def _design_command(args: argparse.Namespace) -> int:
     print(f"wrote {args.out}/: {summary['steps']} steps, {summary['duration_s']:.0f} s of a {summary['budget_s']:g} s "
           f"budget at {summary['amplitude_m']:g} m; criterion {summary['objective']} {summary['criterion']:.4g} "
           f"(the paper's protocol: {summary['paper_criterion']:.4g}); {summary['seconds']:.0f} s")
+    if not summary["sequence_safe"]:
+        low, high = summary["sequence_cop_m"]
+        print(f"dipfit design: warning: run as one sequence, the design takes the centre of pressure to "
+              f"[{low:.3f}, {high:.3f}] m, beyond the --margin {args.margin:g} m inside the base of support "
+              f"{summary['base_of_support_m']} m (each step alone stayed inside); try a larger --margin or smaller "
+              "--amplitudes", file=sys.stderr)
     return 0
 
 

@@ -846,7 +846,10 @@ def write_design(loop: ClosedLoop, out, *, budget: float, objective: str = "A", 
     display software), ``predicted_se.csv`` (per gain: the truth, the pooled standard error of
     the design and of the paper's protocol, whole-trial fits with the gains shared, their flags
     and ratio), ``predicted_steps.csv`` (the design's per-step standard errors, the default
-    whole-trial fit with gains per step), ``candidates.csv`` and ``summary.json``.
+    whole-trial fit with gains per step), ``candidates.csv`` and ``summary.json``. The design is
+    simulated as one sequence as well: ``summary.json``'s ``sequence_safe`` says whether the
+    centre of pressure stays ``margin`` inside the base of support through its frequency jumps
+    too (``sequence_cop_m``: its extremes), as each candidate did from standing.
 
     Parameters
     ----------
@@ -887,6 +890,11 @@ def write_design(loop: ClosedLoop, out, *, budget: float, objective: str = "A", 
     write_table({"time_s": time, "target_m": protocol.target(time)[0]}, out / "target.csv", exact=("time_s",))
     if progress is not None:
         progress(0, 0, "predicted standard errors of the design and of the paper's protocol")
+    # The candidates were each simulated from standing: the design is simulated once more as the
+    # sequence a subject will stand through, frequency jumps included, against the same margin.
+    run = simulate(loop, protocol, gains=gains, sample_rate=sample_rate, substeps=_substeps(sample_rate))
+    cop = (float(np.min(run.cop)), float(np.max(run.cop))) if run.cop.size else (np.nan, np.nan)
+    sequence_safe = bool(run.success and cop[0] >= run.heel + margin - 1e-6 and cop[1] <= run.toe - margin + 1e-6)
     mine = predict(loop, protocol, gains=gains, noise=noise, sample_rate=sample_rate, shared=GAIN_NAMES).pooled()
     try:
         paper = predict(loop, stepped(), gains=gains, noise=noise, sample_rate=sample_rate, shared=GAIN_NAMES).pooled()
@@ -909,6 +917,8 @@ def write_design(loop: ClosedLoop, out, *, budget: float, objective: str = "A", 
         "margin_m": float(margin), "noise": noise.describe(), "sample_rate_hz": float(sample_rate),
         "prior_members": int(prior), "steps": len(design.steps), "seconds": design.seconds,
         "paper_note": paper_note,
+        "sequence_safe": sequence_safe, "sequence_cop_m": list(cop),
+        "base_of_support_m": [float(run.heel), float(run.toe)],
         "paper_steps_unsafe_hz": [float(f) for f in design.candidates[
             (~design.candidates.safe) & np.isclose(design.candidates.amplitude_m, 0.10)
             & design.candidates.frequency_hz.isin(PAPER_FREQUENCIES)].frequency_hz],
