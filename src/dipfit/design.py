@@ -542,14 +542,20 @@ def criterion(information: np.ndarray, objective: str, parameters: tuple[int, ..
     return float(np.trace(cov))
 
 
+def _inside_margin(run, margin: float) -> tuple[bool, float, float]:
+    """(safe, CoP min, CoP max [m]): whether a run stayed upright with its centre of pressure
+    ``margin`` inside the base of support (within 1 um: the saturation's own edge)."""
+    cop_min, cop_max = (float(np.min(run.cop)), float(np.max(run.cop))) if run.cop.size else (np.nan, np.nan)
+    safe = bool(run.success and cop_min >= run.heel + margin - 1e-6 and cop_max <= run.toe - margin + 1e-6)
+    return safe, cop_min, cop_max
+
+
 def _candidate(loop, gains, frequency, amplitude, max_periods, sample_rate, noise, options, margin):
     """(cumulative information (max_periods + 1, 8, 8) of a step of ``frequency`` after P periods,
     marginalised over its initial state and event times, relative to the truth; safe; CoP range)."""
     protocol = stepped([frequency], periods=max_periods, amplitude=amplitude)
     run = simulate(loop, protocol, gains=gains, sample_rate=sample_rate, substeps=_substeps(sample_rate))
-    low, high = run.heel + margin - 1e-6, run.toe - margin + 1e-6  # 1 um: the saturation's own edge
-    cop_min, cop_max = (float(np.min(run.cop)), float(np.max(run.cop))) if run.cop.size else (np.nan, np.nan)
-    safe = bool(run.success and cop_min >= low and cop_max <= high)
+    safe, cop_min, cop_max = _inside_margin(run, margin)
     info = np.zeros((max_periods + 1, 8, 8))
     if not run.success:
         return info, False, cop_min, cop_max
@@ -893,8 +899,7 @@ def write_design(loop: ClosedLoop, out, *, budget: float, objective: str = "A", 
     # The candidates were each simulated from standing: the design is simulated once more as the
     # sequence a subject will stand through, frequency jumps included, against the same margin.
     run = simulate(loop, protocol, gains=gains, sample_rate=sample_rate, substeps=_substeps(sample_rate))
-    cop = (float(np.min(run.cop)), float(np.max(run.cop))) if run.cop.size else (np.nan, np.nan)
-    sequence_safe = bool(run.success and cop[0] >= run.heel + margin - 1e-6 and cop[1] <= run.toe - margin + 1e-6)
+    sequence_safe, *cop = _inside_margin(run, margin)
     mine = predict(loop, protocol, gains=gains, noise=noise, sample_rate=sample_rate, shared=GAIN_NAMES).pooled()
     try:
         paper = predict(loop, stepped(), gains=gains, noise=noise, sample_rate=sample_rate, shared=GAIN_NAMES).pooled()

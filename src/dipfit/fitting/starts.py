@@ -184,7 +184,8 @@ def with_more_starts(loop, steps, results, schedule, bounds, options, p_ref, pro
     todo = needing_starts(results)
     if not todo:
         return results
-    budget = np.inf if options.starts_budget is None else options.starts_budget * sum(r.seconds for r in results)
+    chain_seconds = sum(r.seconds for r in results)
+    budget = np.inf if options.starts_budget is None else options.starts_budget * chain_seconds
     if progress is not None:
         progress(0, len(todo), f"further starts for {len(todo)} step(s): "
                                + ", ".join(f"{steps[k].frequency:.2f} Hz" for k in todo))
@@ -212,5 +213,5 @@ def with_more_starts(loop, steps, results, schedule, bounds, options, p_ref, pro
         if new.extra.get("starts_budget_hit") and notes is not None:
             notes.append(f"{new.frequency:.2f} Hz: further starts stopped after {new.extra['further_starts_tried']} of "
                          f"{new.extra['further_starts_offered']} at the time budget ({options.starts_budget:g} of the "
-                         f"per-step fits' {budget / options.starts_budget:.0f} s; FitOptions.starts_budget)")
+                         f"per-step fits' {chain_seconds:.0f} s; FitOptions.starts_budget)")
     return results
