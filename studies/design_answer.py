@@ -31,6 +31,7 @@ from dipfit.controller import GAIN_NAMES
 from dipfit.design import optimal_design, predict
 from dipfit.fitting import fit
 from dipfit.io.trial import Trial
+from dipfit.metrics import butterworth
 from dipfit.simulation import simulate
 
 TARGET = ("stiffness_ankle", "stiffness_hip")
@@ -50,26 +51,59 @@ def pooled_se(loop, protocol, noise) -> pd.Series:
     return predict(loop, protocol, noise=noise, shared=GAIN_NAMES).pooled().set_index("parameter").se
 
 
-def monte_carlo(loop, protocol, noise, seeds: int, body_index: int, tag: int) -> tuple[np.ndarray, np.ndarray]:
+def _protocol_key(protocol) -> str:
+    """A protocol's steps and amplitude, as the Monte-Carlo cache keys them."""
+    return (";".join(f"{f:g}" for f in protocol.frequencies) + "|"
+            + ";".join(f"{b:.6f}" for b in protocol.boundaries) + f"|{protocol.amplitude:g}")
+
+
+def monte_carlo(loop, protocol, noise, seeds: int, body_index: int, tag: int,
+                cache: Path | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Stiffness estimates and their fitted standard errors (seeds, 2) of noisy twins fitted
-    whole-trial with the gains shared."""
+    whole-trial with the gains shared.
+
+    With ``cache`` (a CSV), each twin's fit is appended to it as it ends and is read back instead
+    of refitted when the same body, protocol, noise and seed come again: a long run can be
+    resumed, and the paper's protocol is fitted once for all the designs it is compared with.
+    """
+    key = _protocol_key(protocol)
+    done = {}
+    if cache is not None and cache.exists():
+        old = pd.read_csv(cache, keep_default_na=True)
+        old = old[(old.body == body_index) & (old.protocol == key) & (old.noise == noise.describe())]
+        done = {int(r.seed): r for r in old.itertuples()}
     clean = simulate(loop, protocol)
     data = clean.to_dataframe()[["time_s", "frequency_hz", "target_m", "ankle_rad", "hip_rad"]]
     out, ses = [], []
     for seed in range(seeds):
+        if seed in done:
+            r = done[seed]
+            out.append([r.stiffness_ankle, r.stiffness_hip])
+            ses.append([r.stiffness_ankle_se, r.stiffness_hip_se])
+            continue
         rng = np.random.default_rng([NOISE_SEED, body_index, tag, seed])
         noisy = data.copy()
-        noisy[["ankle_rad", "hip_rad"]] = data[["ankle_rad", "hip_rad"]].to_numpy() + rng.normal(
-            0, np.radians(noise.sd_deg), (len(data), 2))
+        angles = data[["ankle_rad", "hip_rad"]].to_numpy() + rng.normal(0, np.radians(noise.sd_deg), (len(data), 2))
+        if noise.lowpass_hz is not None:  # as the motion capture filters, and as the prediction assumed
+            angles = butterworth(angles, noise.lowpass_hz, 100.0, order=noise.order)
+        noisy[["ankle_rad", "hip_rad"]] = angles
         trial = Trial(Path(f"twin-{body_index}-{tag}-{seed}"), noisy, loop.dip.body, 100.0, "design twin")
         started = time.perf_counter()
         table = fit(trial, mode="whole-trial", shared=GAIN_NAMES, progress=False)
         first = table.results[0]
         values = [first.gains.to_vector()[GAIN_NAMES.index(n)] if first.success else np.nan for n in TARGET]
-        ses.append([first.se[GAIN_NAMES.index(n)] if first.success else np.nan for n in TARGET])
-        print(f"    seed {seed}: {table.mode}, {time.perf_counter() - started:.0f} s, "
+        se = [first.se[GAIN_NAMES.index(n)] if first.success else np.nan for n in TARGET]
+        seconds = time.perf_counter() - started
+        print(f"    seed {seed}: {table.mode}, {first.status}, {seconds:.0f} s, "
               f"{', '.join(f'{v:.2f}' for v in values)}", flush=True)
         out.append(values)
+        ses.append(se)
+        if cache is not None:
+            row = pd.DataFrame([{"body": body_index, "protocol": key, "noise": noise.describe(), "seed": seed,
+                                 "status": first.status, "seconds": seconds,
+                                 "stiffness_ankle": values[0], "stiffness_hip": values[1],
+                                 "stiffness_ankle_se": se[0], "stiffness_hip_se": se[1]}])
+            row.to_csv(cache, mode="a", header=not cache.exists(), index=False)
     return np.array(out), np.array(ses)
 
 
@@ -121,7 +155,8 @@ def main(argv=None) -> None:
             for tag, (name, protocol, predicted) in enumerate([("paper", stepped(), paper),
                                                                 ("design", design.protocol, designed)]):
                 print(f"  Monte-Carlo, {name} protocol:", flush=True)
-                estimates, fitted = monte_carlo(loop, protocol, noise, args.seeds, b, tag)
+                estimates, fitted = monte_carlo(loop, protocol, noise, args.seeds, b, tag,
+                                                 cache=out / "monte_carlo.csv")
                 for j, n in enumerate(TARGET):
                     row[f"{n}_{name}_fitted_se"] = float(np.nanmedian(fitted[:, j]))
                     row[f"{n}_{name}_spread"] = float(np.nanstd(estimates[:, j], ddof=1))
