@@ -18,8 +18,9 @@ import pandas as pd
 import pytest
 
 from dipfit import DIP, Body, ClosedLoop, chirp, stepped
-from dipfit.cli import main
-from dipfit.design import Noise, criterion, optimal_design, predict
+from dipfit._names import GAIN_NAMES
+from dipfit.cli import PRODUCES, main
+from dipfit.design import DESIGN_FILES, ORDERS, Noise, _arranged, criterion, optimal_design, predict
 from dipfit.errors import DesignError, ProtocolError
 from dipfit.fitting import nlp
 from dipfit.fitting.assess import unknowns_jacobian
@@ -29,7 +30,7 @@ from dipfit.fitting.solve import Problem, parameter_reference
 from dipfit.fitting.statistics import covariance
 from dipfit.io.trial import Trial
 from dipfit.metrics import butterworth
-from dipfit.protocols import read_protocol
+from dipfit.protocols import Protocol, read_protocol
 from dipfit.records import Record
 from dipfit.simulation import simulate
 
@@ -164,7 +165,7 @@ def test_the_whole_trial_prediction_times_the_take_over(body):
 def test_the_exchange_reaches_the_brute_force_optimum_of_a_small_candidate_set(linear_loop):
     frequencies, periods, budget = (0.2, 0.3, 0.4), (3, 6), 30.0
     design = optimal_design(linear_loop, budget=budget, objective="A", frequencies=frequencies, periods=periods,
-                            amplitudes=(0.05,), margin=0.0)
+                            amplitudes=(0.05,), margin=0.0, order="increasing")
     info = design.information[0, 0]
     index = tuple(range(8))
     best = np.inf
@@ -177,6 +178,79 @@ def test_the_exchange_reaches_the_brute_force_optimum_of_a_small_candidate_set(l
     assert design.protocol.duration <= budget + 1e-9
     assert list(design.steps.frequency_hz) == sorted(design.steps.frequency_hz)
     assert (design.steps.periods >= 3).all()
+
+
+def test_the_orders_are_permutations_that_go_up_and_down_by_at_most_two_steps():
+    for n in range(1, 9):
+        for order in ORDERS[1:]:
+            run = _arranged(n, order)
+            assert sorted(run) == list(range(n))
+            assert np.max(np.abs(np.diff(run)), initial=0) <= (1 if order in ("increasing", "decreasing") else 2)
+        if n >= 3:
+            up_down, down_up = np.diff(_arranged(n, "up-down")), np.diff(_arranged(n, "down-up"))
+            top, bottom = _arranged(n, "up-down").index(n - 1), _arranged(n, "down-up").index(0)
+            assert (up_down[:top] > 0).all() and (up_down[top:] < 0).all()
+            assert (down_up[:bottom] < 0).all() and (down_up[bottom:] > 0).all()
+
+
+def test_the_order_is_chosen_on_the_sequence_whose_hysteresis_keeps_a_step_anti_phase():
+    """The paper's subject: 0.3 Hz from standing runs in-phase, after 0.45 Hz anti-phase with the
+    ankle saturated (the hysteresis of the take-over). The design's two orders are each predicted
+    as a whole, and differ; the one kept is the better, and its criterion is that of an
+    independent prediction of each order's protocol. A jump from 0.3 to 0.6 Hz throws the twin
+    (it falls 1.8 s into the 0.6 Hz step, though each step alone is safe): that order is
+    ruled out."""
+    loop = ClosedLoop(DIP(Body.paper_subject()))
+    target = ("stiffness_ankle", "stiffness_hip")
+    design = optimal_design(loop, budget=40.0, objective="targeted", parameters=target, frequencies=(0.3, 0.45),
+                            periods=(4, 6), amplitudes=(0.10,), margin=0.0)
+    orders = design.orders.set_index("order")
+    assert list(orders.index) == ["increasing", "decreasing"]
+    assert orders.safe.all()
+    assert design.order == orders.sequence_value.idxmin()
+    assert orders.loc[design.order, "chosen"] and orders.chosen.sum() == 1
+    assert abs(np.log(orders.sequence_value.increasing / orders.sequence_value.decreasing)) > 0.5
+    assert list(design.steps.frequency_hz) == list(design.protocol.frequencies)
+    saturated = {}
+    periods = dict(zip(design.steps.frequency_hz, design.steps.periods, strict=True))
+    for name in ("increasing", "decreasing"):
+        freqs = [float(f) for f in orders.frequencies_hz[name].split()]
+        p = predict(loop, _protocol(freqs, [periods[f] for f in freqs], 0.10), shared=GAIN_NAMES)
+        saturated[name] = float(p.table[p.table.frequency_hz == 0.3].saturated.iloc[0])
+        pooled = p.pooled().set_index("parameter")
+        value = float(np.sum((pooled.se[list(target)] / pooled.truth[list(target)]) ** 2))
+        assert value == pytest.approx(orders.sequence_value[name], rel=1e-6)
+    assert saturated["increasing"] < 0.05 and saturated["decreasing"] > 0.5
+    thrown = optimal_design(loop, budget=40.0, objective="targeted", parameters=target, frequencies=(0.3, 0.6),
+                            periods=(4, 6), amplitudes=(0.10,), margin=0.0).orders.set_index("order")
+    assert not thrown.safe.increasing and "fell" in thrown.note.increasing
+    assert thrown.safe.decreasing and thrown.chosen.decreasing
+
+
+def _protocol(frequencies, periods, amplitude):
+    durations = np.asarray(periods) / np.asarray(frequencies)
+    boundaries = tuple(np.concatenate([[0.0], np.cumsum(durations)]).tolist())
+    return Protocol("stepped", tuple(frequencies), boundaries, amplitude)
+
+
+def test_a_step_whose_sequence_leaves_the_margin_in_every_order_is_dropped(linear_loop, monkeypatch):
+    """The repair, wired: a sequence holding 0.4 Hz is judged unsafe in every order (as a frequency
+    jump could make it); the design is chosen again without it, and says so."""
+    import dipfit.design as design_module
+
+    real = design_module._sequence
+
+    def judged(members, protocol, *args):
+        value, safe, cop, step, note = real(members, protocol, *args)
+        if 0.4 in protocol.frequencies:
+            return value, False, cop, protocol.frequencies.index(0.4), note
+        return value, safe, cop, step, note
+
+    monkeypatch.setattr(design_module, "_sequence", judged)
+    design = optimal_design(linear_loop, budget=30.0, objective="A", frequencies=(0.2, 0.3, 0.4), periods=(3, 6),
+                            amplitudes=(0.05,), margin=0.0)
+    assert design.dropped == ((0.4, 0.05),)
+    assert 0.4 not in design.protocol.frequencies and design.sequence_safe
 
 
 def test_design_refuses_what_it_cannot_compute(linear_loop):
@@ -227,6 +301,10 @@ def test_dipfit_design_writes_a_protocol_that_dipfit_simulate_runs(tmp_path, cap
     assert (table.se_paper > 0).all()
     summary = json.loads((out / "summary.json").read_text())
     assert summary["budget_s"] == 20
+    assert PRODUCES["design"] == DESIGN_FILES and all((out / name).exists() for name in DESIGN_FILES)
+    orders = pd.read_csv(out / "orders.csv")
+    assert summary["order"] == orders[orders.chosen].order.iloc[0]
+    assert [float(f) for f in orders[orders.chosen].frequencies_hz.iloc[0].split()] == list(steps.frequency_hz)
     # The design as one sequence, simulated here from its own file: the summary's CoP extremes
     # and verdict against the 5 mm default margin.
     whole = simulate(ClosedLoop(DIP(Body.paper_subject())), read_protocol(out / "design.csv"))

@@ -36,7 +36,7 @@ PRODUCES = {
     "cohort": ("cohort_gains.csv", "cohort_summary.csv", "cohort.png"),
     "demo": ("analysis/steps.csv", "analysis/summary.json", "fit/gains.csv", "stepped/trajectory.csv"),
     "design": ("design.csv", "target.csv", "predicted_se.csv", "predicted_steps.csv", "candidates.csv",
-               "summary.json"),
+               "orders.csv", "summary.json"),
 }
 
 
@@ -214,10 +214,15 @@ def _design_command(args: argparse.Namespace) -> int:
             summary = write_design(loop, staging, budget=args.budget, objective=args.objective,
                                    parameters=args.parameters, frequencies=args.frequencies, periods=args.periods,
                                    amplitudes=args.amplitudes, margin=args.margin,
-                                   noise=noise, sample_rate=args.rate, prior=args.prior, progress=progress)
+                                   noise=noise, sample_rate=args.rate, prior=args.prior, order=args.order,
+                                   progress=progress)
     print(f"wrote {args.out}/: {summary['steps']} steps, {summary['duration_s']:.0f} s of a {summary['budget_s']:g} s "
-          f"budget at {summary['amplitude_m']:g} m; criterion {summary['objective']} {summary['criterion']:.4g} "
-          f"(the paper's protocol: {summary['paper_criterion']:.4g}); {summary['seconds']:.0f} s")
+          f"budget at {summary['amplitude_m']:g} m, run {summary['order']}; criterion {summary['objective']} "
+          f"{summary['sequence_criterion']:.4g} predicted as one sequence ({summary['criterion']:.4g} from its steps "
+          f"alone; the paper's protocol: {summary['paper_criterion']:.4g}); {summary['seconds']:.0f} s")
+    for step in summary["dropped_steps"]:
+        print(f"dipfit design: left out {step['frequency_hz']:g} Hz at {step['amplitude_m']:g} m: in every order "
+              "tried the design's sequence took the centre of pressure past --margin there", file=sys.stderr)
     if not summary["sequence_safe"]:
         low, high = summary["sequence_cop_m"]
         print(f"dipfit design: warning: run as one sequence, the design takes the centre of pressure to "
@@ -774,6 +779,10 @@ def build_parser() -> argparse.ArgumentParser:
     design.add_argument("--lowpass", type=float, metavar="HZ", help="the motion capture's low-pass [Hz] (default none)")
     design.add_argument("--rate", type=float, default=100.0, metavar="HZ", help="the lab's sampling rate [Hz] "
                                                                                "(default 100)")
+    design.add_argument("--order", choices=["best", "increasing", "decreasing", "up-down", "down-up"],
+                        default="best",
+                        help="the order the steps run in; best (default) predicts each order as one sequence, "
+                             "hysteresis and frequency jumps included, and keeps the best whose CoP keeps --margin")
     design.add_argument("--prior", type=int, default=1, metavar="N",
                         help="average the criterion over the subject and N-1 bodies and gains within 25 %% "
                              "(default 1: the subject alone)")

@@ -61,6 +61,7 @@ __all__ = [
     "DESIGN_FILES",
     "MIN_PERIODS",
     "NEAR_BOUND_SE",
+    "ORDERS",
     "TRUNCATED_SHARE",
     "Design",
     "Noise",
@@ -73,7 +74,7 @@ __all__ = [
 
 #: The files ``dipfit design`` writes ([`write_design`][dipfit.design.write_design]).
 DESIGN_FILES = ("design.csv", "target.csv", "predicted_se.csv", "predicted_steps.csv", "candidates.csv",
-                "summary.json")
+                "orders.csv", "summary.json")
 
 #: A truth within this many predicted standard errors of a bound: the fit will often end on the
 #: bound there (``at_bound``), and the spread of its estimates is narrower than predicted.
@@ -93,6 +94,15 @@ CRITERIA = ("A", "D", "targeted")
 #: Fewest periods of a designed step: a step of two periods spans one sample less than two
 #: periods between its first and last sample, which the fit refuses (records.Step).
 MIN_PERIODS = 3
+#: How a design's steps may be run: in increasing or decreasing frequency, up every other step
+#: and back down through the others (``up-down``), or from the top down every other step and back
+#: up (``down-up``); ``best`` predicts each of them as a whole and runs the best safe one. The
+#: order matters: within the bistable band a step reached from above runs anti-phase, from below
+#: in-phase (the hysteresis), and a jump of frequency is a transient the CoP must survive.
+ORDERS = ("best", "increasing", "decreasing", "up-down", "down-up")
+#: Times a design is chosen again without the step where, in every order, the sequence took the
+#: CoP past the margin, before the design is returned unsafe (``Design.sequence_safe``).
+MAX_REPAIRS = 4
 #: Longest RK4 step of the twin's simulation [s] (the default step at 100 Hz).
 MAX_STEP = 1 / 300
 #: Cut-off periods of zero padding either side of a record when its Jacobian is low-passed
@@ -433,6 +443,9 @@ def predict(loop: ClosedLoop, protocol: Protocol, *, gains: Gains | None = None,
         cov, undetermined, problem, values, where = _problem_prediction(
             fit_loop, recs, schedule, tuple(shared), bounds, options, p_ref, truth, run, noise, sample_rate, timed, at)
         n_x0 = 4 * len(recs)
+        if mode == "whole-trial":
+            first = n_x0 + problem.layout.params[0]
+            extra_cov = (cov[np.ix_(first, first)], undetermined[first])
         for local, k in enumerate(indices):
             step = steps[k]
             index = n_x0 + problem.layout.params[local]
@@ -478,7 +491,8 @@ def predict(loop: ClosedLoop, protocol: Protocol, *, gains: Gains | None = None,
         events = events.sort_values("se_s").drop_duplicates(["kind", "time_s"]).sort_values("time_s")
     return Prediction(table, events.reset_index(drop=True), mode, run.protocol, noise, float(sample_rate),
                       time.perf_counter() - started,
-                      extra={"schedule": schedule, "run": run, "records": records})
+                      extra={"schedule": schedule, "run": run, "records": records,
+                             "covariance": extra_cov if mode == "whole-trial" else None})
 
 
 def _bounds_of(loop: ClosedLoop, bounds: Bounds):
@@ -511,6 +525,21 @@ class Design:
     """The candidates' Fisher information of the gains relative to their values after each whole
     number of periods: (prior members, amplitudes, frequencies, most periods + 1, 8, 8), zero
     below the fewest periods."""
+    order: str = "increasing"
+    """The order the steps run in (one of ``ORDERS`` but ``best``)."""
+    sequence_value: float = np.nan
+    """The criterion of the protocol predicted as a whole, in its order (the whole-trial fit with
+    the gains shared; averaged over the prior): where ``value`` sums the candidates' information
+    from standing, this follows the sequence's hysteresis and frequency jumps."""
+    sequence_safe: bool = True
+    """Whether, run as one sequence, the CoP keeps the margin for the subject and every member of
+    the prior."""
+    orders: pd.DataFrame = field(default=None, repr=False)
+    """Each order tried: ``order``, ``frequencies_hz`` (as run), ``sequence_value``, ``safe``,
+    ``cop_min_m``, ``cop_max_m`` (the subject's), ``chosen``, ``note``."""
+    dropped: tuple = ()
+    """(frequency [Hz], amplitude [m]) of the candidate steps left out because every order of a
+    design holding them took the CoP past the margin."""
 
 
 def criterion(information: np.ndarray, objective: str, parameters: tuple[int, ...]) -> float:
@@ -622,7 +651,7 @@ def optimal_design(loop: ClosedLoop, *, budget: float, objective: str = "A", par
                    gains: Gains | None = None, frequencies=None, periods=(MIN_PERIODS, 20),
                    amplitudes=DEFAULT_AMPLITUDES, margin: float = DEFAULT_MARGIN, noise: Noise | None = None,
                    sample_rate: float = SAMPLE_RATE, prior: int = 1, spread: float = 0.25, seed: int = 0,
-                   options: FitOptions | None = None, progress=None) -> Design:
+                   order: str = "best", options: FitOptions | None = None, progress=None) -> Design:
     """The stepped protocol of at most ``budget`` seconds that minimises the criterion of the gains.
 
     Each candidate step (a frequency of ``frequencies`` at an amplitude of ``amplitudes``) is
@@ -633,9 +662,12 @@ def optimal_design(loop: ClosedLoop, *, budget: float, objective: str = "A", par
     gains per step, the inverse-variance pooled estimate). The exchange algorithm starts from the
     paper's frequencies with as many periods as fit the budget, then repeatedly makes the best of
     the moves that change one step's periods (to zero: the step leaves; from zero: a step joins)
-    or move periods between two steps, within the budget, until none improves the criterion. The
-    design is run in increasing frequency (the paper's order), at the amplitude whose design is
-    best.
+    or move periods between two steps, within the budget, until none improves the criterion, at
+    each amplitude; the amplitude whose design is best is kept. The chosen steps are then run in
+    each order of ``ORDERS`` and predicted as a whole (the hysteresis and the frequency jumps
+    included), and the best order whose CoP keeps the margin throughout is run. Where no order
+    keeps it, the step where the best order left it is dropped from the candidates and the design
+    chosen again (at most ``MAX_REPAIRS`` times; then ``Design.sequence_safe`` is False).
 
     Parameters
     ----------
@@ -668,6 +700,8 @@ def optimal_design(loop: ClosedLoop, *, budget: float, objective: str = "A", par
         The prior's relative spread of the mass and gains (0.25: within 25 %).
     seed : int
         Seed of the prior's draws.
+    order : {"best", "increasing", "decreasing", "up-down", "down-up"}
+        The order the steps run in (``ORDERS``); ``best`` predicts each and keeps the best safe one.
     options : FitOptions, optional
         The fit's options.
     progress : callable, optional
@@ -688,6 +722,8 @@ def optimal_design(loop: ClosedLoop, *, budget: float, objective: str = "A", par
     started = time.perf_counter()
     if objective not in CRITERIA:
         raise DesignError(f"objective {objective!r}: choose {', '.join(CRITERIA)}")
+    if order not in ORDERS:
+        raise DesignError(f"order {order!r}: choose {', '.join(ORDERS)}")
     if objective == "targeted" and not parameters:
         raise DesignError("objective targeted needs the parameters it targets (--parameters stiffness_ankle,...)")
     parameters = tuple(parameters or GAIN_NAMES)
@@ -734,33 +770,146 @@ def optimal_design(loop: ClosedLoop, *, budget: float, objective: str = "A", par
         total_info = infos[:, a, used, counts[used]].sum(axis=1)
         return float(np.mean([criterion(total_info[m], objective, index) for m in range(len(members))]))
 
-    best = None
-    for a in range(len(amplitudes)):
-        allowed = safe[a]
-        if not allowed.any():
-            continue
-        counts = _start(frequencies, allowed, budget, low_p, high_p)
-        if counts is None:
-            continue
-        counts, current = _exchange(value, a, counts, allowed, duration, budget, low_p, high_p)
-        if best is None or current < best[0]:
-            best = (current, a, counts)
-    if best is None:
-        raise DesignError(f"no design fits: no candidate step is safe (the CoP within {margin:g} m of the base of "
-                          f"support's edges) at amplitudes {list(amplitudes)} m with {low_p} periods within the "
-                          f"{budget:g} s budget; give a longer budget, smaller amplitudes or a smaller margin")
-    current, a, counts = best
-    used = np.flatnonzero(counts)
-    freqs = [frequencies[f] for f in used]
-    durations = [counts[f] / frequencies[f] for f in used]
-    boundaries = tuple(np.concatenate([[0.0], np.cumsum(durations)]).tolist())
-    protocol = Protocol("stepped", tuple(float(f) for f in freqs), boundaries, float(amplitudes[a]))
-    steps = pd.DataFrame({"frequency_hz": freqs, "periods": [int(counts[f]) for f in used],
+    dropped = []
+    for _ in range(MAX_REPAIRS + 1):
+        best = None
+        for a in range(len(amplitudes)):
+            allowed = safe[a]
+            if not allowed.any():
+                continue
+            counts = _start(frequencies, allowed, budget, low_p, high_p)
+            if counts is None:
+                continue
+            counts, current = _exchange(value, a, counts, allowed, duration, budget, low_p, high_p)
+            if best is None or current < best[0]:
+                best = (current, a, counts)
+        if best is None:
+            raise DesignError(f"no design fits: no candidate step is safe (the CoP within {margin:g} m of the base "
+                              f"of support's edges) at amplitudes {list(amplitudes)} m with {low_p} periods within "
+                              f"the {budget:g} s budget; give a longer budget, smaller amplitudes or a smaller "
+                              "margin")
+        current, a, counts = best
+        if progress is not None:
+            progress(done, total, "the steps' orders, each predicted as a whole")
+        protocol, run_order, orders, unsafe = _order_design(members, frequencies, counts, amplitudes[a], order, noise,
+                                                            sample_rate, margin, objective, index, options)
+        if unsafe is None or len(dropped) == MAX_REPAIRS or np.count_nonzero(safe[a]) == 1:
+            break
+        # Every order took the CoP past the margin: the step where the best one left it goes.
+        safe[a, unsafe] = False
+        dropped.append((float(frequencies[unsafe]), float(amplitudes[a])))
+        if progress is not None:
+            progress(done, total, f"the {frequencies[unsafe]:g} Hz step leaves the margin in every order: chosen "
+                                  "again without it")
+    chosen = orders[orders.chosen].iloc[0]
+    freqs = list(protocol.frequencies)
+    durations = list(np.diff(protocol.boundaries))
+    boundaries = protocol.boundaries
+    steps = pd.DataFrame({"frequency_hz": freqs, "periods": [int(counts[f]) for f in run_order],
                           "duration_s": durations, "start_s": boundaries[:-1],
                           "amplitude_m": float(amplitudes[a])})
     paper_value = _paper_value(value, frequencies, amplitudes, safe, high_p)
     return Design(protocol, steps, objective, parameters, current, paper_value, time.perf_counter() - started,
-                  candidates, infos)
+                  candidates, infos, order=str(chosen.order), sequence_value=float(chosen.sequence_value),
+                  sequence_safe=bool(chosen.safe), orders=orders, dropped=tuple(dropped))
+
+
+def _arranged(n: int, order: str) -> list[int]:
+    """The positions, in increasing frequency, of ``n`` steps in the order run."""
+    up = list(range(n))
+    if order == "increasing":
+        return up
+    if order == "decreasing":
+        return up[::-1]
+    if order == "up-down":
+        return up[0::2] + up[1::2][::-1]
+    down = up[::-1]
+    return down[0::2] + down[1::2][::-1]  # down-up
+
+
+def _covariance_criterion(cov: np.ndarray, undetermined: np.ndarray, truth: np.ndarray, objective: str,
+                          parameters: tuple[int, ...]) -> float:
+    """The design criterion of the gains' covariance [SI] (as [`criterion`][dipfit.design.criterion]
+    of its inverse, relative to ``truth``); inf where a parameter named is undetermined."""
+    index = list(parameters)
+    if np.any(undetermined[index]):
+        return np.inf
+    relative = cov[np.ix_(index, index)] / np.outer(truth[index], truth[index])
+    if objective == "D":
+        sign, logdet = np.linalg.slogdet(relative)
+        return float(logdet) if sign > 0 else np.inf
+    return float(np.trace(relative))
+
+
+def _first_exit(run, margin: float, protocol: Protocol) -> int | None:
+    """The step (its position in the protocol) in which the run's CoP first passes the margin, or
+    first fails; None if it keeps it."""
+    cop = np.asarray(run.cop)
+    outside = (cop < run.heel + margin - 1e-6) | (cop > run.toe - margin + 1e-6)
+    if np.any(outside):
+        t = float(run.time[np.argmax(outside)])
+    elif not run.success:
+        t = float(run.time[-1]) if len(run.time) else 0.0
+    else:
+        return None
+    return int(np.clip(np.searchsorted(protocol.boundaries, t, side="right") - 1, 0, len(protocol.frequencies) - 1))
+
+
+def _sequence(members, protocol: Protocol, noise, sample_rate, margin, objective, index, options):
+    """The protocol run and predicted as a whole for each member of the prior: (criterion averaged
+    over the members, safe for all, the subject's CoP extremes, the step the CoP first left the
+    margin in, a note)."""
+    values, safe, cop, exit_step = [], True, (np.nan, np.nan), None
+    for m, (member, member_gains) in enumerate(members):
+        try:
+            prediction = predict(member, protocol, gains=member_gains, noise=noise, sample_rate=sample_rate,
+                                 shared=GAIN_NAMES, options=options)
+        except DesignError as exc:  # the twin falls, or its fitted model is unstable on the sequence
+            run = simulate(member, protocol, gains=member_gains, sample_rate=sample_rate,
+                           substeps=_substeps(sample_rate))
+            step = _first_exit(run, margin, protocol)
+            return np.inf, False, cop if m else _inside_margin(run, margin)[1:], step, str(exc)
+        run = prediction.extra["run"]
+        ok, low, high = _inside_margin(run, margin)
+        if m == 0:
+            cop = (low, high)
+        if not ok:
+            safe = False
+            exit_step = _first_exit(run, margin, protocol) if exit_step is None else exit_step
+        cov, undetermined = prediction.extra["covariance"]
+        values.append(_covariance_criterion(cov[:8, :8], undetermined[:8], member_gains.to_vector(), objective,
+                                            index))
+    return float(np.mean(values)), safe, cop, exit_step, ""
+
+
+def _order_design(members, frequencies, counts, amplitude, order, noise, sample_rate, margin, objective, index,
+                  options):
+    """(the protocol in the best safe order, a row per order tried, the step that left the margin in
+    the best-valued order where none is safe)."""
+    used = [int(f) for f in np.flatnonzero(counts)]
+    tried = ORDERS[1:] if order == "best" else (order,)
+    rows, seen, protocols = [], set(), {}
+    for name in tried:
+        run_order = tuple(used[i] for i in _arranged(len(used), name))
+        if run_order in seen:
+            continue
+        seen.add(run_order)
+        freqs = tuple(float(frequencies[f]) for f in run_order)
+        durations = [counts[f] / frequencies[f] for f in run_order]
+        boundaries = tuple(np.concatenate([[0.0], np.cumsum(durations)]).tolist())
+        protocol = Protocol("stepped", freqs, boundaries, float(amplitude))
+        value, safe, cop, exit_step, note = _sequence(members, protocol, noise, sample_rate, margin, objective, index,
+                                                      options)
+        protocols[name] = (protocol, run_order, exit_step)
+        rows.append({"order": name, "frequencies_hz": " ".join(f"{f:g}" for f in freqs), "sequence_value": value,
+                     "safe": safe, "cop_min_m": cop[0], "cop_max_m": cop[1], "chosen": False, "note": note})
+    table = pd.DataFrame(rows)
+    pool = table[table.safe] if table.safe.any() else table
+    chosen = pool.sequence_value.idxmin() if np.isfinite(pool.sequence_value).any() else pool.index[0]
+    table.loc[chosen, "chosen"] = True
+    protocol, run_order, exit_step = protocols[table.order[chosen]]
+    unsafe_step = None if table.safe.any() or exit_step is None else run_order[exit_step]
+    return protocol, run_order, table, unsafe_step
 
 
 def _paper_value(value, frequencies, amplitudes, safe, high_p) -> float:
@@ -842,7 +991,7 @@ def write_design(loop: ClosedLoop, out, *, budget: float, objective: str = "A", 
                  gains: Gains | None = None, frequencies=None, periods=(MIN_PERIODS, 20), amplitudes=DEFAULT_AMPLITUDES,
                  margin: float = DEFAULT_MARGIN,
                  noise: Noise | None = None, sample_rate: float = SAMPLE_RATE, prior: int = 1,
-                 progress=None) -> dict:
+                 order: str = "best", progress=None) -> dict:
     """The optimal design of ``budget`` seconds and its predicted standard errors beside the paper's
     protocol's, written into the folder ``out`` (``dipfit design``).
 
@@ -852,7 +1001,8 @@ def write_design(loop: ClosedLoop, out, *, budget: float, objective: str = "A", 
     display software), ``predicted_se.csv`` (per gain: the truth, the pooled standard error of
     the design and of the paper's protocol, whole-trial fits with the gains shared, their flags
     and ratio), ``predicted_steps.csv`` (the design's per-step standard errors, the default
-    whole-trial fit with gains per step), ``candidates.csv`` and ``summary.json``. The design is
+    whole-trial fit with gains per step), ``candidates.csv``, ``orders.csv`` (each order of the
+    steps tried, predicted as a whole: ``Design.orders``) and ``summary.json``. The design is
     simulated as one sequence as well: ``summary.json``'s ``sequence_safe`` says whether the
     centre of pressure stays ``margin`` inside the base of support through its frequency jumps
     too (``sequence_cop_m``: its extremes), as each candidate did from standing.
@@ -863,7 +1013,7 @@ def write_design(loop: ClosedLoop, out, *, budget: float, objective: str = "A", 
         The subject.
     out : str or Path
         An existing folder.
-    budget, objective, parameters, gains, frequencies, periods, amplitudes, margin, noise, sample_rate, prior
+    budget, objective, parameters, gains, frequencies, periods, amplitudes, margin, noise, sample_rate, prior, order
         As [`optimal_design`][dipfit.design.optimal_design].
     progress : callable, optional
         ``progress(done, total, message)``.
@@ -887,7 +1037,7 @@ def write_design(loop: ClosedLoop, out, *, budget: float, objective: str = "A", 
     gains = gains or loop.gains
     design = optimal_design(loop, budget=budget, objective=objective, parameters=parameters, gains=gains,
                             frequencies=frequencies, periods=periods, amplitudes=amplitudes, margin=margin,
-                            noise=noise, sample_rate=sample_rate, prior=prior, progress=progress)
+                            noise=noise, sample_rate=sample_rate, prior=prior, order=order, progress=progress)
     offset = loop.standing_target(gains)
     protocol = replace(design.protocol, offset=offset)
     steps = design.steps.assign(offset_m=offset)
@@ -914,6 +1064,7 @@ def write_design(loop: ClosedLoop, out, *, budget: float, objective: str = "A", 
     write_table(table, out / "predicted_se.csv")
     write_table(per_step.table, out / "predicted_steps.csv")
     write_table(design.candidates, out / "candidates.csv")
+    write_table(design.orders, out / "orders.csv")
     summary = {
         "budget_s": float(budget), "duration_s": float(protocol.duration),
         "paper_duration_s": float(stepped().duration),
@@ -921,7 +1072,8 @@ def write_design(loop: ClosedLoop, out, *, budget: float, objective: str = "A", 
         "paper_criterion": design.paper_value, "amplitude_m": float(protocol.amplitude), "offset_m": float(offset),
         "margin_m": float(margin), "noise": noise.describe(), "sample_rate_hz": float(sample_rate),
         "prior_members": int(prior), "steps": len(design.steps), "seconds": design.seconds,
-        "paper_note": paper_note,
+        "paper_note": paper_note, "order": design.order, "sequence_criterion": design.sequence_value,
+        "dropped_steps": [{"frequency_hz": f, "amplitude_m": a} for f, a in design.dropped],
         "sequence_safe": sequence_safe, "sequence_cop_m": list(cop),
         "base_of_support_m": [float(run.heel), float(run.toe)],
         "paper_steps_unsafe_hz": [float(f) for f in design.candidates[

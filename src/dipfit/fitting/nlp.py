@@ -167,7 +167,8 @@ class EventSpec:
         """
         x = (t - t_e) / self.width
         lag = self.width * (fmax(x, 0) + log1p(exp(-fabs(x))))
-        gate = 1 / (1 + exp(-x))  # d lag / d t
+        with np.errstate(over="ignore"):  # long before the event exp(-x) is inf and the gate 0, as it should be
+            gate = 1 / (1 + exp(-x))  # d lag / d t
         if self.kind == "rise":
             z = 1 - (1 - self.before) * exp(-lag / self.tau)
             dz_dte = -(1 - self.before) * exp(-lag / self.tau) / self.tau * gate
