@@ -8,10 +8,11 @@ For each body (the paper's subject and bodies drawn as in ``studies/design_valid
 2. the targeted design of the stiffnesses in the paper's 436 s (``optimal_design``, the CoP kept
    inside the base of support as the paper's protocol keeps it: ``--margin 0``), and its
    predicted standard errors (the designed protocol simulated and predicted as a whole);
-3. the shortest budget among ``--budgets`` whose design reaches the paper's precision for both;
-4. with ``--seeds N``: the Monte-Carlo confirmation, N noisy twins of the paper's protocol and of
-   the 436 s design fitted whole-trial with the gains shared, the spread of the stiffness
-   estimates against the prediction.
+3. the shortest budget (bisected to ``--resolution``) whose design reaches the paper's precision for both;
+4. with ``--seeds N``: the Monte-Carlo confirmation, N noisy twins of the paper's protocol, of
+   the 436 s design and of the shortest design fitted whole-trial with the gains shared, the
+   spread of the stiffness estimates against the prediction (``monte_carlo.csv`` keeps each fit:
+   a run resumes where it stopped).
 
 Writes ``design_answer.csv`` and ``summary.md`` into ``--out``. Run:
 ``python studies/design_answer.py [--bodies 3] [--seeds 0] [--out study-design-answer]``.
@@ -29,6 +30,7 @@ import pandas as pd
 from dipfit import DIP, ClosedLoop, stepped
 from dipfit.controller import GAIN_NAMES
 from dipfit.design import optimal_design, predict
+from dipfit.errors import DesignError
 from dipfit.fitting import fit
 from dipfit.io.trial import Trial
 from dipfit.metrics import butterworth
@@ -107,17 +109,49 @@ def monte_carlo(loop, protocol, noise, seeds: int, body_index: int, tag: int,
     return np.array(out), np.array(ses)
 
 
+def _shortest(loop, paper: pd.Series, noise, margin: float, resolution: float, full):
+    """(budget [s], design, its pooled SEs) of the shortest targeted design found, by bisection
+    between no time and the paper's 436 s, whose predicted SEs of both stiffnesses are at most the
+    paper's protocol's; None if even the 436 s design (``full``: it and its SEs) does not reach
+    them."""
+    def attempt(budget):
+        design = optimal_design(loop, budget=budget, objective="targeted", parameters=TARGET, margin=margin,
+                                noise=noise)
+        se = pooled_se(loop, design.protocol, noise)
+        reached = all(se[n] <= paper[n] for n in TARGET)
+        print(f"  {budget:.0f} s: {'reaches' if reached else 'misses'} the paper's precision "
+              f"({', '.join(f'{se[n]:.3f}' for n in TARGET)})", flush=True)
+        return reached, design, se
+
+    low, high = 0.0, float(stepped().duration)
+    design, se = full
+    if not all(se[n] <= paper[n] for n in TARGET):
+        return None
+    best = (high, design, se)
+    while high - low > resolution:
+        middle = 0.5 * (low + high)
+        try:
+            reached, design, se = attempt(middle)
+        except DesignError:  # too short for any safe step
+            reached = False
+        if reached:
+            high, best = middle, (middle, design, se)
+        else:
+            low = middle
+    return best
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--bodies", type=int, default=3)
     parser.add_argument("--seeds", type=int, default=0, help="Monte-Carlo twins per protocol (default none)")
-    parser.add_argument("--budgets", default="100,150,200,300", help="budgets [s] tried for the paper's precision")
+    parser.add_argument("--resolution", type=float, default=15.0,
+                        help="the shortest budget reaching the paper's precision is bisected to this [s]")
     parser.add_argument("--margin", type=float, default=0.0)
     parser.add_argument("--out", default="study-design-answer")
     args = parser.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    budgets = [float(b) for b in args.budgets.split(",")]
     rows = []
     for b, case in enumerate(_bodies(args.bodies)):
         loop = ClosedLoop(DIP(case["body"]), case["gains"])
@@ -127,22 +161,17 @@ def main(argv=None) -> None:
         design = optimal_design(loop, budget=436.0, objective="targeted", parameters=TARGET, margin=args.margin,
                                 noise=noise)
         designed = pooled_se(loop, design.protocol, noise)
-        shortest = None
-        for budget in budgets:
-            short = optimal_design(loop, budget=budget, objective="targeted", parameters=TARGET, margin=args.margin,
-                                   noise=noise)
-            se = pooled_se(loop, short.protocol, noise)
-            if all(se[n] <= paper[n] for n in TARGET):
-                shortest = (budget, short, se)
-                break
+        shortest = _shortest(loop, paper, noise, args.margin, args.resolution, (design, designed))
         row = {"body": case["name"], "noise": noise.describe(),
                "design_436": "; ".join(f"{f:g} Hz x {p}" for f, p in zip(design.steps.frequency_hz,
                                                                          design.steps.periods, strict=True)),
                "design_amplitude_m": design.protocol.amplitude, "design_seconds": design.seconds,
+               "design_order": design.order,
                "shortest_budget_s": shortest[0] if shortest else np.nan,
                "shortest_design": ("; ".join(f"{f:g} Hz x {p}" for f, p in zip(shortest[1].steps.frequency_hz,
                                                                                shortest[1].steps.periods, strict=True))
-                                   + f" at {shortest[1].protocol.amplitude:g} m") if shortest else ""}
+                                   + f" at {shortest[1].protocol.amplitude:g} m, {shortest[1].order}")
+               if shortest else ""}
         for n in TARGET:
             row[f"{n}_paper_se"] = paper[n]
             row[f"{n}_design_se"] = designed[n]
@@ -152,8 +181,10 @@ def main(argv=None) -> None:
               f"design {designed[list(TARGET)].round(3).tolist()} ({row['design_436']} at "
               f"{design.protocol.amplitude:g} m); the paper's precision in {row['shortest_budget_s']} s", flush=True)
         if args.seeds:
-            for tag, (name, protocol, predicted) in enumerate([("paper", stepped(), paper),
-                                                                ("design", design.protocol, designed)]):
+            runs = [("paper", stepped(), paper), ("design", design.protocol, designed)]
+            if shortest and shortest[0] < stepped().duration:
+                runs.append(("shortest", shortest[1].protocol, shortest[2]))
+            for tag, (name, protocol, predicted) in enumerate(runs):
                 print(f"  Monte-Carlo, {name} protocol:", flush=True)
                 estimates, fitted = monte_carlo(loop, protocol, noise, args.seeds, b, tag,
                                                  cache=out / "monte_carlo.csv")
@@ -161,6 +192,9 @@ def main(argv=None) -> None:
                     row[f"{n}_{name}_fitted_se"] = float(np.nanmedian(fitted[:, j]))
                     row[f"{n}_{name}_spread"] = float(np.nanstd(estimates[:, j], ddof=1))
                     row[f"{n}_{name}_spread_over_predicted"] = row[f"{n}_{name}_spread"] / predicted[n]
+                    row[f"{n}_{name}_predicted_se"] = float(predicted[n])
+                row[f"{name}_converged"] = int(np.sum(np.isfinite(estimates[:, 0])))
+                row[f"{name}_seeds"] = args.seeds
         rows.append(row)
         pd.DataFrame(rows).to_csv(out / "design_answer.csv", index=False)
     table = pd.DataFrame(rows)
@@ -173,10 +207,6 @@ def main(argv=None) -> None:
                      f"{r.design_amplitude_m:g} m | {r.shortest_budget_s:g} s ({r.shortest_design}) |")
     (out / "summary.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
     print("\n".join(lines))
-
-
-if __name__ == "__main__":
-    main()
 
 
 def figure(path: Path) -> None:
@@ -202,3 +232,7 @@ def figure(path: Path) -> None:
     ax.set_title("The paper's protocol, its subject, 0.1 deg of noise: x = structurally unidentifiable")
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
     fig.savefig(path, dpi=110)
+
+
+if __name__ == "__main__":
+    main()

@@ -26,10 +26,11 @@ low-pass ``F`` (the Jacobian is passed through the same filter: ``J^T Sigma J = 
   will often end on it), a step whose ankle saturates (the cost bends there, and the profile
   check may widen the fitted standard error).
 - [`optimal_design`][dipfit.design.optimal_design]: an exchange algorithm over candidate steps
-  (frequency, periods, one amplitude within a comfortable range, run in increasing frequency)
-  under a time budget and the subject's safety (the simulated centre of pressure stays
-  ``margin`` inside the base of support), minimising the A-, D- or a targeted criterion of the
-  gains pooled over the steps, optionally averaged over a prior of bodies and gains.
+  (frequency, periods, one amplitude within a comfortable range) under a time budget and the
+  subject's safety (the simulated centre of pressure stays ``margin`` inside the base of
+  support), minimising the A-, D- or a targeted criterion of the gains pooled over the steps,
+  optionally averaged over a prior of bodies and gains; then the order of the steps (``ORDERS``),
+  each order predicted as one sequence, its hysteresis and frequency jumps included.
 """
 
 from __future__ import annotations
@@ -215,6 +216,9 @@ class Prediction:
     seconds: float
     """Wall time of the prediction [s]."""
     extra: dict = field(default_factory=dict)
+    """``schedule``, ``run`` (the twin), ``records``; in whole-trial mode ``covariance``: the
+    covariance [SI] of the first step's parameters (the shared ones are every step's) and the mask
+    of those on an undetermined direction."""
 
     def se(self, parameter: str) -> np.ndarray:
         """The predicted standard errors of one parameter at each step.
