@@ -33,6 +33,7 @@ from dipfit.metrics import butterworth
 from dipfit.protocols import Protocol, read_protocol
 from dipfit.records import Record
 from dipfit.simulation import simulate
+from twins import random_body
 
 
 @pytest.fixture(scope="module")
@@ -225,6 +226,24 @@ def test_the_order_is_chosen_on_the_sequence_whose_hysteresis_keeps_a_step_anti_
                             periods=(4, 6), amplitudes=(0.10,), margin=0.0).orders.set_index("order")
     assert not thrown.safe.increasing and "fell" in thrown.note.increasing
     assert thrown.safe.decreasing and thrown.chosen.decreasing
+
+
+@pytest.mark.parametrize(("seed", "k"), [(7, 2), (7, 5)])
+def test_on_bodies_the_project_does_not_contain_the_order_kept_is_the_best_safe_sequence(seed, k):
+    """Random adults (tests/twins.py, the new-subject fit's): every order tried is a permutation
+    of the design's steps, the order run is the best of the safe ones, and its criterion is an
+    independent whole-trial prediction of the protocol run."""
+    body, gains = random_body(seed, k)
+    loop = ClosedLoop(DIP(body), gains)
+    design = optimal_design(loop, budget=45.0, objective="A", frequencies=(0.2, 0.35, 0.5), periods=(3, 5),
+                            amplitudes=(0.08,), margin=0.0)
+    orders = design.orders
+    for row in orders.itertuples():
+        assert sorted(float(f) for f in row.frequencies_hz.split()) == sorted(design.steps.frequency_hz)
+    pool = orders[orders.safe] if orders.safe.any() else orders
+    assert orders[orders.chosen].order.iloc[0] == pool.order[pool.sequence_value.idxmin()] == design.order
+    p = predict(loop, design.protocol, shared=GAIN_NAMES).pooled()
+    assert float(np.sum(p.relative_se ** 2)) == pytest.approx(design.sequence_value, rel=1e-6)
 
 
 def _protocol(frequencies, periods, amplitude):

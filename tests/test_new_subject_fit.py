@@ -13,14 +13,13 @@ And the time a step that no start fits may take: its further starts stop at thei
 import numpy as np
 import pytest
 
-from dipfit import DIP, Body, ClosedLoop, Gains, stepped
+from dipfit import DIP, ClosedLoop, stepped
 from dipfit.fitting import FitOptions, estimate_schedule, fit_step
 from dipfit.fitting.solve import parameter_reference
 from dipfit.fitting.starts import EVENT_SCAN_MAX_S, EVENT_SCAN_PERIODS, scanned_schedule
 from dipfit.records import Step
 from dipfit.simulation import simulate
-
-TABLES = ("winter", "deleva", "deleva-female")
+from twins import random_body
 
 
 def fitting_loop(body):
@@ -30,11 +29,7 @@ def fitting_loop(body):
 
 def random_twin(seed, k: int, rate: float):
     """(simulation, body) of a random body's twin at ``rate`` [Hz] (the calibration's draw)."""
-    rng = np.random.default_rng([seed, k])
-    mass, foot = rng.uniform(48, 110), rng.uniform(0.20, 0.30)
-    height = float(np.clip(np.sqrt(mass / rng.uniform(19, 28)), 1.50, 1.95))
-    body = Body.from_anthropometrics(mass, height, foot_length=foot, table=TABLES[k % 3])
-    truth = Gains.from_vector(Gains.default_for(body).to_vector() * rng.uniform(0.75, 1.25, 8))
+    body, truth = random_body(seed, k)
     result = simulate(ClosedLoop(DIP(body), truth), stepped(), sample_rate=rate, substeps=max(1, round(300 / rate)))
     assert not result.fell
     return result, body
