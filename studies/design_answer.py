@@ -234,5 +234,43 @@ def figure(path: Path) -> None:
     fig.savefig(path, dpi=110)
 
 
+def answer_figure(table: pd.DataFrame, path: Path) -> None:
+    """docs/img/design_answer.png: per body and stiffness, the predicted standard error of the
+    paper's protocol, of the 436 s design and of the shortest design reaching the paper's
+    precision (bars), and the spread of the Monte-Carlo twins' estimates (dots, with the 90 %
+    interval of a standard deviation from that many converged fits)."""
+    from matplotlib.figure import Figure
+    from scipy.stats import chi2
+
+    protocols = [("paper", "the paper's 436 s", "0.75"), ("design", "design, 436 s", "tab:blue"),
+                 ("shortest", "the shortest design reaching the paper's precision (budget below)", "tab:orange")]
+    fig = Figure(figsize=(10, 4.2), layout="constrained")
+    axes = fig.subplots(1, 2)
+    x = np.arange(len(table))
+    for ax, name in zip(axes, TARGET, strict=True):
+        for i, (tag, label, colour) in enumerate(protocols):
+            predicted = table[f"{name}_{tag}_se"].to_numpy(float)
+            ax.bar(x + (i - 1) * 0.27, predicted, 0.25, color=colour, label=f"{label}: predicted")
+            spread = table.get(f"{name}_{tag}_spread")
+            if spread is None:
+                continue
+            n = table[f"{tag}_converged"].to_numpy(float)
+            spread = spread.to_numpy(float)
+            low = spread * np.sqrt((n - 1) / chi2.ppf(0.95, n - 1))
+            high = spread * np.sqrt((n - 1) / chi2.ppf(0.05, n - 1))
+            shown = np.isfinite(spread)
+            ax.errorbar((x + (i - 1) * 0.27)[shown], spread[shown],
+                        yerr=[(spread - low)[shown], (high - spread)[shown]], fmt="o", color="k", ms=4,
+                        capsize=2, label="Monte-Carlo spread (90 % interval)" if i == 0 else None)
+        names = [f"{b.split(' (')[0]}\nshortest {s:.0f} s" if np.isfinite(s) else f"{b.split(' (')[0]}\nnot reached"
+                 for b, s in zip(table.body, table.shortest_budget_s, strict=True)]
+        ax.set_xticks(x, names, fontsize=8)
+        ax.set_ylabel(f"standard error of {name} [N m/rad]")
+        ax.set_title(name.replace("_", " "))
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncol=2, fontsize=8)
+    fig.savefig(path, dpi=110)
+
+
 if __name__ == "__main__":
     main()
