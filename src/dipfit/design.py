@@ -517,7 +517,9 @@ class Design:
     objective: str
     parameters: tuple[str, ...]
     value: float
-    """The criterion of the design (averaged over the prior)."""
+    """The criterion of the design's steps, their information summed as each was simulated from
+    standing (what the exchange minimised; averaged over the prior). ``sequence_value`` is the
+    design's run as one sequence."""
     paper_value: float
     """The criterion of the paper's protocol (10 periods of 0.10-0.65 Hz at 0.10 m) on the same
     candidates, whether or not its steps are safe by the margin (NaN where the candidates do not
