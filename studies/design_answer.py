@@ -148,12 +148,23 @@ def main(argv=None) -> None:
     parser.add_argument("--resolution", type=float, default=15.0,
                         help="the shortest budget reaching the paper's precision is bisected to this [s]")
     parser.add_argument("--margin", type=float, default=0.0)
+    parser.add_argument("--only", help="the bodies to run, by index (0: the paper's subject), e.g. 1,2")
+    parser.add_argument("--cache", help="the Monte-Carlo fits' cache (default OUT/monte_carlo.csv)")
+    parser.add_argument("--report", nargs="+", metavar="CSV",
+                        help="no run: the summary and figure of these design_answer.csv files, into --out")
     parser.add_argument("--out", default="study-design-answer")
     args = parser.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    if args.report:
+        report(pd.concat([pd.read_csv(path) for path in args.report], ignore_index=True), out)
+        return
+    cache = Path(args.cache) if args.cache else out / "monte_carlo.csv"
+    only = {int(i) for i in args.only.split(",")} if args.only else None
     rows = []
     for b, case in enumerate(_bodies(args.bodies)):
+        if only is not None and b not in only:
+            continue
         loop = ClosedLoop(DIP(case["body"]), case["gains"])
         noise = case["noise"]
         started = time.perf_counter()
@@ -187,7 +198,7 @@ def main(argv=None) -> None:
             for tag, (name, protocol, predicted) in enumerate(runs):
                 print(f"  Monte-Carlo, {name} protocol:", flush=True)
                 estimates, fitted = monte_carlo(loop, protocol, noise, args.seeds, b, tag,
-                                                 cache=out / "monte_carlo.csv")
+                                                 cache=cache)
                 for j, n in enumerate(TARGET):
                     row[f"{n}_{name}_fitted_se"] = float(np.nanmedian(fitted[:, j]))
                     row[f"{n}_{name}_spread"] = float(np.nanstd(estimates[:, j], ddof=1))
@@ -197,16 +208,34 @@ def main(argv=None) -> None:
                 row[f"{name}_seeds"] = args.seeds
         rows.append(row)
         pd.DataFrame(rows).to_csv(out / "design_answer.csv", index=False)
-    table = pd.DataFrame(rows)
+    report(pd.DataFrame(rows), out)
+
+
+def report(table: pd.DataFrame, out: Path) -> None:
+    """summary.md (the answer and its Monte-Carlo confirmation) and design_answer.png into ``out``."""
     lines = ["| body | SE paper (ankle, hip) [N m/rad] | SE design 436 s | gain | design | paper's precision in |",
              "|---|---|---|---|---|---|"]
     for _, r in table.iterrows():
         lines.append(f"| {r.body} | {r.stiffness_ankle_paper_se:.3g}, {r.stiffness_hip_paper_se:.3g} | "
                      f"{r.stiffness_ankle_design_se:.3g}, {r.stiffness_hip_design_se:.3g} | "
                      f"{r.stiffness_ankle_gain:.2f}, {r.stiffness_hip_gain:.2f} | {r.design_436} at "
-                     f"{r.design_amplitude_m:g} m | {r.shortest_budget_s:g} s ({r.shortest_design}) |")
+                     f"{r.design_amplitude_m:g} m, {r.design_order} | {r.shortest_budget_s:.0f} s "
+                     f"({r.shortest_design}) |")
+    lines += ["", "| body | protocol | converged | spread (ankle, hip) [N m/rad] | spread / predicted | "
+              "fitted SE (median) / predicted |", "|---|---|---|---|---|---|"]
+    for _, r in table.iterrows():
+        for tag in ("paper", "design", "shortest"):
+            if f"{tag}_converged" not in r or not np.isfinite(r[f"{tag}_converged"]):
+                continue
+            lines.append(f"| {r.body} | {tag} | {r[f'{tag}_converged']:.0f}/{r[f'{tag}_seeds']:.0f} | "
+                         + ", ".join(f"{r[f'{n}_{tag}_spread']:.3g}" for n in TARGET) + " | "
+                         + ", ".join(f"{r[f'{n}_{tag}_spread_over_predicted']:.2f}" for n in TARGET) + " | "
+                         + ", ".join(f"{r[f'{n}_{tag}_fitted_se'] / r[f'{n}_{tag}_predicted_se']:.2f}"
+                                     for n in TARGET) + " |")
     (out / "summary.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
     print("\n".join(lines))
+    if "paper_converged" in table:
+        answer_figure(table, out / "design_answer.png")
 
 
 def figure(path: Path) -> None:
