@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import errno
+import math
 import re
 import signal
 import sys
@@ -216,10 +217,12 @@ def _design_command(args: argparse.Namespace) -> int:
                                    amplitudes=args.amplitudes, margin=args.margin,
                                    noise=noise, sample_rate=args.rate, prior=args.prior, order=args.order,
                                    progress=progress)
+    paper = (f"{summary['paper_criterion']:.4g}" if math.isfinite(summary["paper_criterion"])
+             else "not among the candidates")
     print(f"wrote {args.out}/: {summary['steps']} steps, {summary['duration_s']:.0f} s of a {summary['budget_s']:g} s "
           f"budget at {summary['amplitude_m']:g} m, run {summary['order']}; criterion {summary['objective']} "
           f"{summary['sequence_criterion']:.4g} predicted as one sequence ({summary['criterion']:.4g} from its steps "
-          f"alone; the paper's protocol: {summary['paper_criterion']:.4g}); {summary['seconds']:.0f} s")
+          f"alone; the paper's protocol: {paper}); {summary['seconds']:.0f} s")
     for step in summary["dropped_steps"]:
         print(f"dipfit design: left out {step['frequency_hz']:g} Hz at {step['amplitude_m']:g} m: in every order "
               "tried the design's sequence took the centre of pressure past --margin there", file=sys.stderr)
