@@ -17,7 +17,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from dipfit import DIP, Body, ClosedLoop, chirp, stepped
+from dipfit import DIP, Body, ClosedLoop, Gains, chirp, stepped
 from dipfit.cli import main
 from dipfit.design import Noise, criterion, optimal_design, predict
 from dipfit.errors import DesignError, ProtocolError
@@ -161,6 +161,25 @@ def test_the_whole_trial_prediction_times_the_take_over(body):
     assert (pooled.se > 0).all()
 
 
+def test_the_twins_fit_starts_the_take_over_where_the_fit_would():
+    """A body of the validation study (random body 1), 0.2 then 0.5 Hz per step: the take-over
+    estimated from the angles' coordination lies 1.5 s before the twin's (32.53 s against 34.03 s),
+    and the noise-free twin's fit started there ended at Ipopt's iteration limit (the prediction
+    fell back to the truth). Started where runs of the model fit best, as the fit starts it, it
+    converges: no fallback note, the event at the twin's take-over, the gains near the truth."""
+    body = Body.from_anthropometrics(75.2, 1.847, foot_length=0.277, table="deleva-female")
+    gains = Gains.from_vector([2771.124, 2443.167, 658.1173, 466.6253, 873.4831, 235.8087, 41.24236, 25.51025])
+    loop = ClosedLoop(DIP(body), gains)
+    prediction = predict(loop, stepped([0.2, 0.5], periods=6), noise=Noise(0.133), mode="per-step", at="fit")
+    assert not prediction.table.note.str.contains("noise-free twin's fit ended").any()
+    run = prediction.extra["run"]
+    takeover = run.time[np.flatnonzero(np.diff(run.extra["takeover"]) > 0)[0]]
+    event = prediction.events[prediction.events.steps == "[1]"]
+    assert abs(event.time_s.iloc[0] - takeover) < 0.1
+    step = prediction.table[prediction.table.step == 1]
+    assert np.all(np.abs(step["at"] / step.truth - 1) < 0.02)
+
+
 def test_the_exchange_reaches_the_brute_force_optimum_of_a_small_candidate_set(linear_loop):
     frequencies, periods, budget = (0.2, 0.3, 0.4), (3, 6), 30.0
     design = optimal_design(linear_loop, budget=budget, objective="A", frequencies=frequencies, periods=periods,
@@ -257,7 +276,7 @@ def test_predicted_standard_errors_match_the_fits_of_noisy_twins(tmp_path):
     spec = importlib.util.spec_from_file_location("design_validation", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
-    table = module.run(tmp_path, module.bodies(1), 12, [0.2, 0.5], 6, "per-step")
+    table, _ = module.run(tmp_path, module.bodies(1), 12, [0.2, 0.5], 6, "per-step")
     result = module.summary(table)
     ok = result[(result.flag_predicted == "ok") & (result.ok_seeds >= 10)]
     assert len(ok) >= 14

@@ -24,7 +24,10 @@ low-pass ``F`` (the Jacobian is passed through the same filter: ``J^T Sigma J = 
   predicted standard error exceeds ``MAX_RELATIVE_SE`` of its value. Where the prediction may
   not hold the note says so: a truth within ``NEAR_BOUND_SE`` standard errors of a bound (the fit
   will often end on it), a step whose ankle saturates (the cost bends there, and the profile
-  check may widen the fitted standard error).
+  check may widen the fitted standard error), a take-over the angles' coordination places more
+  than ``TAKEOVER_OFFSET_S`` from the twin's own (the sensitivities are taken at the placed one).
+  With ``at="fit"`` the twin's fit starts each take-over where the fit would, at the time where
+  runs of the model fit the angles best.
 - [`optimal_design`][dipfit.design.optimal_design]: an exchange algorithm over candidate steps
   (frequency, periods, one amplitude within a comfortable range, run in increasing frequency)
   under a time budget and the subject's safety (the simulated centre of pressure stays
@@ -61,6 +64,7 @@ __all__ = [
     "DESIGN_FILES",
     "MIN_PERIODS",
     "NEAR_BOUND_SE",
+    "TAKEOVER_OFFSET_S",
     "TRUNCATED_SHARE",
     "Design",
     "Noise",
@@ -100,6 +104,10 @@ MAX_STEP = 1 / 300
 FILTER_TAIL = 10.0
 #: Ankle torque this far [N m] below its nominal (unsaturated) value counts as saturated.
 SATURATED_NM = 1e-3
+#: A take-over the angles' coordination places this far [s] from the twin's own: the sensitivities
+#: of a saturated step change with it (measured: 0.1-0.5 s moved standard errors by up to a factor
+#: of two), and the prediction at the truth notes it.
+TAKEOVER_OFFSET_S = 0.05
 
 
 @dataclass(frozen=True)
@@ -196,7 +204,9 @@ class Prediction:
     ``flag`` (``ok`` or ``not_identifiable``), ``shared``, ``saturated`` (the share of the step's
     samples with the ankle saturated) and ``note`` (why the fit may disagree)."""
     events: pd.DataFrame
-    """A row per timed take-over event: ``kind``, ``time_s``, ``se_s``."""
+    """A row per timed take-over event: ``kind``, ``time_s`` (where the sensitivities were
+    evaluated), ``se_s``, ``steps``, ``twin_time_s`` (when the twin's own take-over share starts
+    to move) and ``note`` (why the fit may disagree)."""
     mode: str
     """``"whole-trial"`` or ``"per-step"``."""
     protocol: Protocol
@@ -299,6 +309,45 @@ def _saturated(run, step) -> float:
     return float(np.mean(np.abs(run.tau[index, 0] - np.asarray(nominal)[index, 0]) > SATURATED_NM))
 
 
+def _record_of(steps, schedule) -> Record:
+    return Record.of_step(steps[0], schedule) if len(steps) == 1 else Record.of_steps(steps, schedule)
+
+
+def _scanned(fit_loop, records, schedule, truth, p_ref):
+    """The schedule with each mode change moved to where runs of the step's model from the truth
+    fit the twin's angles best ([`scanned_schedule`][dipfit.fitting.starts.scanned_schedule], the
+    start the fit gives it): the step holding its estimated time, else the first its window
+    reaches. The schedule estimated from the angles' coordination can lie a second or more off
+    the twin's take-over (random body 1 of the validation, 0.5 Hz: 1.5 s), and the NLP's local
+    search of the event time, started there, ended at the iteration limit far from the truth."""
+    from dipfit.fitting.starts import scanned_schedule
+
+    if schedule is None or not schedule.events:
+        return schedule
+    steps = [step for r in records for step in r.steps]
+    for e, event in enumerate(schedule.events):
+        reached = [st for st in steps if event.window[0] < st.time[-1] and st.time[0] < event.window[1]]
+        found = []  # (inside its step's span, the step holds the estimate, time)
+        for st in reached:
+            t_e = scanned_schedule(fit_loop, st, schedule, truth, p_ref).events[e].time
+            found.append((st.time[0] + st.dt < t_e < st.time[-1] - st.dt, st.time[0] <= event.time <= st.time[-1],
+                          t_e))
+        if found:
+            schedule = schedule.with_time(e, max(found, key=lambda f: (f[0], f[1]))[2])
+    return schedule
+
+
+def _twin_takeover(run, event) -> float:
+    """The time [s] the twin's own take-over share starts to move as ``event`` (rise or decay)
+    within its window; NaN if it does not (or the run has no take-over)."""
+    share = run.extra.get("takeover")
+    if share is None:
+        return np.nan
+    inside = (run.time[:-1] >= event.window[0]) & (run.time[:-1] <= event.window[1])
+    moving = np.flatnonzero(inside & ((1 if event.kind == "rise" else -1) * np.diff(share) > 1e-6))
+    return float(run.time[moving[0]]) if moving.size else np.nan
+
+
 def _problem_prediction(fit_loop, records, schedule, shared, bounds, options, p_ref, truth, run, noise,
                         sample_rate, timed_events, at):
     """(covariance of the unknowns, undetermined mask, problem, parameters per step [SI], a note) of
@@ -307,6 +356,9 @@ def _problem_prediction(fit_loop, records, schedule, shared, bounds, options, p_
     if at == "fit":
         from dipfit.fitting.api import fit_records
 
+        # The fit's route: each mode change started where runs of the model fit the angles best.
+        schedule = _scanned(fit_loop, records, schedule, truth, p_ref)
+        records = [_record_of(r.steps, schedule) for r in records]
         nodes = [_states(run, r) for r in records]
         n_steps = sum(len(r.steps) for r in records)
         _, problem, solved = fit_records(fit_loop, records, schedule=schedule, shared=shared, bounds=bounds,
@@ -433,8 +485,18 @@ def predict(loop: ClosedLoop, protocol: Protocol, *, gains: Gains | None = None,
         cov, undetermined, problem, values, where = _problem_prediction(
             fit_loop, recs, schedule, tuple(shared), bounds, options, p_ref, truth, run, noise, sample_rate, timed, at)
         n_x0 = 4 * len(recs)
+        offsets = {}  # event -> (twin's take-over [s], the note), where the estimate lies off it
+        for e in problem.event_index if at == "truth" or where else ():
+            event = problem.schedule.events[e]
+            twin = _twin_takeover(run, event)
+            if abs(twin - event.time) > TAKEOVER_OFFSET_S:
+                offsets[e] = (twin, f"the take-over is placed at {event.time:.2f} s, where the angles' coordination "
+                                    f"puts it, {abs(twin - event.time):.2f} s from the twin's own ({twin:.2f} s): "
+                                    "the sensitivities are taken there and the fit, which times it, may disagree; "
+                                    "at='fit' takes them at the twin's fit")
         for local, k in enumerate(indices):
             step = steps[k]
+            off = [note for twin, note in offsets.values() if step.time[0] <= twin <= step.time[-1] + step.dt]
             index = n_x0 + problem.layout.params[local]
             se = np.sqrt(np.diag(cov)[index])
             saturated = _saturated(run, step)
@@ -461,6 +523,7 @@ def predict(loop: ClosedLoop, protocol: Protocol, *, gains: Gains | None = None,
                 if saturated > 0 and not structural:
                     notes.append(f"ankle saturated {saturated:.0%} of the step: the cost bends there, the fit's "
                                  "profile check may widen the SE")
+                notes += off
                 rows.append({"step": k, "frequency_hz": step.frequency, "direction": step.direction,
                              "visit": step.visit, "parameter": name, "truth": value,
                              "at": float(values[local, j]),
@@ -471,9 +534,10 @@ def predict(loop: ClosedLoop, protocol: Protocol, *, gains: Gains | None = None,
         for _spec, e, col in zip(problem.events, problem.event_index, problem.layout.events, strict=True):
             event = problem.schedule.events[e]
             event_rows.append({"kind": event.kind, "time_s": event.time,
-                               "se_s": float(np.sqrt(cov[n_x0 + col, n_x0 + col])), "steps": str(indices)})
+                               "se_s": float(np.sqrt(cov[n_x0 + col, n_x0 + col])), "steps": str(indices),
+                               "twin_time_s": _twin_takeover(run, event), "note": offsets.get(e, (0, where))[1]})
     table = pd.DataFrame(rows)
-    events = pd.DataFrame(event_rows, columns=["kind", "time_s", "se_s", "steps"])
+    events = pd.DataFrame(event_rows, columns=["kind", "time_s", "se_s", "steps", "twin_time_s", "note"])
     if mode == "per-step" and len(events):
         events = events.sort_values("se_s").drop_duplicates(["kind", "time_s"]).sort_values("time_s")
     return Prediction(table, events.reset_index(drop=True), mode, run.protocol, noise, float(sample_rate),
