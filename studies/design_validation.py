@@ -11,11 +11,18 @@ each against the prediction. The acceptance window is 0.8-1.25; with 20 seeds th
 sampling error is about 16 % (its 90 % interval for a true ratio of 1 is printed beside it), so
 a spread ratio outside the window is not by itself a disagreement.
 
+Only the seeds fitted in the mode predicted count: a whole-trial fit may fall back to per-step fits
+(the table's ``mode``), and the summary says how many did. The take-over event times likewise: the
+predicted standard error of each (``Prediction.events``) against the median fitted one and the
+spread of the fitted times (a whole-trial fit's own NLP's: its results' ``schedule``).
+
 Writes into ``--out``: ``design_validation.csv`` (a row per body, seed, step and gain),
-``design_validation_summary.csv`` (a row per body, step and gain) and ``summary.md``.
+``design_validation_summary.csv`` (a row per body, step and gain), ``design_validation_events.csv``
+(a row per body, seed and event), ``design_validation_events_summary.csv`` and ``summary.md``.
 
 Run: ``python studies/design_validation.py [--seeds 20] [--out study-design-validation]``;
-``--quick`` (one body, 4 seeds) for a smoke run; ``--mode whole-trial`` for the whole-trial fit;
+``--quick`` (one body, 4 seeds) for a smoke run; ``--mode whole-trial`` for the whole-trial fit,
+with ``--shared`` all eight gains common to all steps (as the design's answers are computed);
 ``--frequencies 0.2,0.5 --periods 6`` (the default) sets the protocol.
 """
 
@@ -60,16 +67,17 @@ def bodies(count: int) -> list[dict]:
     return cases
 
 
-def run(out: Path, cases: list[dict], seeds: int, frequencies, periods: float, mode: str) -> pd.DataFrame:
+def run(out: Path, cases: list[dict], seeds: int, frequencies, periods: float, mode: str,
+        shared: tuple[str, ...] = ()) -> tuple[pd.DataFrame, pd.DataFrame]:
     out.mkdir(parents=True, exist_ok=True)
     protocol = stepped(frequencies, periods=periods)
-    rows, started = [], time.perf_counter()
+    rows, event_rows, started = [], [], time.perf_counter()
     for b, case in enumerate(cases):
         loop = ClosedLoop(DIP(case["body"]), case["gains"])
         gains = loop.gains
-        prediction = predict(loop, protocol, noise=case["noise"], mode=mode)
-        at_fit = predict(loop, protocol, noise=case["noise"], mode=mode, at="fit").table
-        at_fit = at_fit.set_index(["step", "parameter"])
+        prediction = predict(loop, protocol, noise=case["noise"], mode=mode, shared=shared)
+        twin_fit = predict(loop, protocol, noise=case["noise"], mode=mode, shared=shared, at="fit")
+        at_fit = twin_fit.table.set_index(["step", "parameter"])
         clean = simulate(loop, protocol)
         data = clean.to_dataframe()[["time_s", "frequency_hz", "target_m", "ankle_rad", "hip_rad"]]
         truth = gains.to_vector()
@@ -85,7 +93,7 @@ def run(out: Path, cases: list[dict], seeds: int, frequencies, periods: float, m
             noisy[["ankle_rad", "hip_rad"]] = angles
             trial = Trial(Path(f"twin-{b}-{seed}"), noisy, case["body"], 100.0, "design validation twin")
             t0 = time.perf_counter()
-            table = fit(trial, mode=mode, progress=False)
+            table = fit(trial, mode=mode, shared=shared or None, progress=False)
             seconds = time.perf_counter() - t0
             for k, result in enumerate(table.results):
                 estimate = result.gains.to_vector() if result.success else np.full(8, np.nan)
@@ -97,18 +105,64 @@ def run(out: Path, cases: list[dict], seeds: int, frequencies, periods: float, m
                                  "flag": result.flags[name], "se_predicted": p.se, "se_predicted_fit": q.se,
                                  "bias_predicted": q["at"] - truth[j],
                                  "flag_predicted": p.flag, "note_predicted": p.note, "mode": table.mode,
-                                 "seconds": seconds})
+                                 "mode_predicted": mode, "shared": bool(p.shared), "seconds": seconds})
+            event_rows += _fitted_events(case["name"], seed, table, prediction.events, twin_fit.events, mode)
             print(f"  seed {seed}: {sum(r.success for r in table.results)}/{len(table.results)} steps, {table.mode}, "
                   f"{seconds:.1f} s; elapsed {time.perf_counter() - started:.0f} s", flush=True)
             pd.DataFrame(rows).to_csv(out / "design_validation.csv", index=False)
-    return pd.DataFrame(rows)
+            pd.DataFrame(event_rows).to_csv(out / "design_validation_events.csv", index=False)
+    return pd.DataFrame(rows), pd.DataFrame(event_rows)
+
+
+def _fitted_events(body: str, seed: int, table, predicted: pd.DataFrame, predicted_fit: pd.DataFrame,
+                   mode: str) -> list[dict]:
+    """A row per predicted take-over event: the fitted time [s] and its fitted SE [s] of the event
+    of the same kind nearest the twin's own take-over whose window holds it. A whole-trial fit's are its own NLP's (its
+    results' ``schedule`` and ``event_se_s``); a per-step fit's the trial's schedule, each event
+    with the smallest SE of the steps that timed it."""
+    if table.mode == "whole-trial":
+        first = table.results[0]
+        schedule, event_se = first.extra.get("schedule"), dict(first.event_se_s)
+    else:
+        schedule, event_se = table.schedule, {}
+        for result in table.results:
+            for e, se in result.event_se_s.items():
+                event_se[e] = min(se, event_se.get(e, np.inf))
+    rows = []
+    for i, (p, q) in enumerate(zip(predicted.itertuples(), predicted_fit.itertuples(), strict=True)):
+        near = p.twin_time_s if np.isfinite(p.twin_time_s) else p.time_s
+        found = [(abs(ev.time - near), e, ev) for e, ev in enumerate(schedule.events if schedule else ())
+                 if ev.kind == p.kind and ev.window[0] <= near <= ev.window[1]]
+        _, e, ev = min(found, key=lambda t: t[0]) if found else (None, None, None)
+        table_time = (table.schedule.events[e].time if e is not None and table.schedule is not None
+                      and e < len(table.schedule.events) else np.nan)
+        rows.append({"body": body, "seed": seed, "event": i, "kind": p.kind, "time_predicted_s": p.time_s,
+                     "twin_time_s": p.twin_time_s, "time_predicted_fit_s": q.time_s, "note_predicted": p.note,
+                     "se_predicted_s": p.se_s, "se_predicted_fit_s": q.se_s,
+                     "time_s": ev.time if ev is not None else np.nan,
+                     "se_fit_s": event_se.get(e, np.nan) if e is not None else np.nan,
+                     "table_time_s": table_time, "on_window_edge": bool(
+                         ev is not None and min(ev.time - ev.window[0], ev.window[1] - ev.time) < 1e-3),
+                     "mode": table.mode, "mode_predicted": mode})
+    return rows
 
 
 def summary(table: pd.DataFrame) -> pd.DataFrame:
     from scipy.stats import chi2
 
     out = []
+    if "shared" in table and table.shared.any():
+        # A shared gain is one estimate (and one prediction) for all steps: one row, the steps' notes joined.
+        notes = (table.drop_duplicates(["body", "step", "parameter"]).groupby(["body", "parameter"], sort=False)
+                 .note_predicted.agg(lambda n: "; ".join(dict.fromkeys(x for x in n if isinstance(x, str) and x))))
+        table = table[~table.shared | (table.step == 0)].copy()
+        table["note_predicted"] = [notes.get((b, q), "") for b, q in zip(table.body, table.parameter, strict=True)]
+        table.loc[table.shared, "frequency_hz"] = np.nan
     for (body, _step, name), group in table.groupby(["body", "step", "parameter"], sort=False):
+        # Only the seeds fitted in the mode predicted (a whole-trial fit may fall back to per-step).
+        mode = group["mode_predicted"].iloc[0] if "mode_predicted" in group else group["mode"].iloc[0]
+        fallback = int(np.sum(group["mode"] != mode))
+        group = group[group["mode"] == mode]
         ok = group[group.flag == "ok"]
         n = len(ok)
         spread = float(np.std(ok.estimate, ddof=1)) if n > 2 else np.nan
@@ -120,6 +174,7 @@ def summary(table: pd.DataFrame) -> pd.DataFrame:
                      if n > 2 else (np.nan, np.nan))
         out.append({"body": body, "frequency_hz": group.frequency_hz.iloc[0], "parameter": name,
                     "flag_predicted": group.flag_predicted.iloc[0], "ok_seeds": n, "seeds": len(group),
+                    "fallback_seeds": fallback,
                     "se_predicted": predicted, "se_fit_median": fitted, "spread": spread,
                     "fit_over_predicted": fitted / predicted, "spread_over_predicted": spread / predicted,
                     "spread_interval_90": f"{low:.2f}-{high:.2f}",
@@ -133,13 +188,49 @@ def summary(table: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(out)
 
 
-def markdown(result: pd.DataFrame, command: str) -> str:
+def event_summary(events: pd.DataFrame) -> pd.DataFrame:
+    """Per body and predicted take-over event, over the seeds fitted in the mode predicted whose
+    fit timed it: the median fitted SE of its time and the spread of the fitted times against the
+    predicted SE (at the truth and at the noise-free twin's fit)."""
+    from scipy.stats import chi2
+
+    out = []
+    if events.empty:
+        return pd.DataFrame(out)
+    for (body, _event), group in events.groupby(["body", "event"], sort=False):
+        same = group[group["mode"] == group["mode_predicted"]]
+        timed = same[np.isfinite(same.time_s)]
+        n = len(timed)
+        spread = float(np.std(timed.time_s, ddof=1)) if n > 2 else np.nan
+        fitted = float(np.median(timed.se_fit_s)) if n else np.nan
+        predicted, predicted_fit = float(group.se_predicted_s.iloc[0]), float(group.se_predicted_fit_s.iloc[0])
+        low, high = ((np.sqrt(chi2.ppf(0.05, n - 1) / (n - 1)), np.sqrt(chi2.ppf(0.95, n - 1) / (n - 1)))
+                     if n > 2 else (np.nan, np.nan))
+        out.append({"body": body, "kind": group.kind.iloc[0], "time_predicted_s": group.time_predicted_s.iloc[0],
+                    "twin_time_s": group.twin_time_s.iloc[0],
+                    "time_predicted_fit_s": group.time_predicted_fit_s.iloc[0],
+                    "note_predicted": group.note_predicted.iloc[0],
+                    "timed_seeds": n, "seeds": len(same), "fallback_seeds": len(group) - len(same),
+                    "on_window_edge": int(timed.on_window_edge.sum()),
+                    "mean_time_s": float(np.mean(timed.time_s)) if n else np.nan,
+                    "se_predicted_s": predicted, "se_fit_median_s": fitted, "spread_s": spread,
+                    "fit_over_predicted": fitted / predicted, "spread_over_predicted": spread / predicted,
+                    "spread_interval_90": f"{low:.2f}-{high:.2f}", "se_predicted_fit_s": predicted_fit,
+                    "fit_over_predicted_fit": fitted / predicted_fit,
+                    "spread_over_predicted_fit": spread / predicted_fit,
+                    # GainTable.schedule against the whole-trial NLP's own fitted times.
+                    "table_time_differs": int(np.sum(~np.isclose(timed.table_time_s, timed.time_s, atol=1e-6)))})
+    return pd.DataFrame(out)
+
+
+def markdown(result: pd.DataFrame, command: str, events: pd.DataFrame | None = None) -> str:
     lines = [f"`{command}`", "",
              "| body | step [Hz] | gain | predicted | ok seeds | fitted SE / predicted | spread / predicted "
              "(90 % if 1) | at the twin's fit: fitted, spread | note |", "|---|---|---|---|---|---|---|---|---|"]
     for _, r in result.iterrows():
         note = r.note_predicted if isinstance(r.note_predicted, str) else ""
-        lines.append(f"| {r.body} | {r.frequency_hz:.2f} | {r.parameter} | {r.se_predicted:.3g} "
+        step = "all" if np.isnan(r.frequency_hz) else f"{r.frequency_hz:.2f}"
+        lines.append(f"| {r.body} | {step} | {r.parameter} | {r.se_predicted:.3g} "
                      f"({r.flag_predicted}) | {r.ok_seeds}/{r.seeds} | {r.fit_over_predicted:.2f} | "
                      f"{r.spread_over_predicted:.2f} ({r.spread_interval_90}) | {r.fit_over_predicted_fit:.2f}, "
                      f"{r.spread_over_predicted_fit:.2f} | {note} |")
@@ -154,6 +245,21 @@ def markdown(result: pd.DataFrame, command: str) -> str:
               f"(spread). Predicted at the noise-free twin's fit: {100 * fit_in_at:.0f} % and {100 * spread_in_at:.0f} "
               f"%; medians {np.nanmedian(ok.fit_over_predicted_fit):.3f} and "
               f"{np.nanmedian(ok.spread_over_predicted_fit):.3f}."]
+    fallback = result.groupby("body", sort=False).fallback_seeds.max()
+    if fallback.any():
+        lines += ["", "Seeds whose fit fell back from the mode predicted (left out above): "
+                  + ", ".join(f"{body} {n}" for body, n in fallback.items()) + "."]
+    if events is not None and len(events):
+        lines += ["", "| body | event | time predicted, twin's, twin's fit, mean fitted [s] | timed seeds "
+                  "| predicted SE [ms] | fitted SE / predicted | spread / predicted (90 % if 1) "
+                  "| at the twin's fit: fitted, spread |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for _, r in events.iterrows():
+            lines.append(f"| {r.body} | {r.kind} | {r.time_predicted_s:.2f}, {r.twin_time_s:.2f}, "
+                         f"{r.time_predicted_fit_s:.2f}, {r.mean_time_s:.2f} | "
+                         f"{r.timed_seeds}/{r.seeds} | {1e3 * r.se_predicted_s:.3g} | {r.fit_over_predicted:.2f} | "
+                         f"{r.spread_over_predicted:.2f} ({r.spread_interval_90}) | {r.fit_over_predicted_fit:.2f}, "
+                         f"{r.spread_over_predicted_fit:.2f} |")
     return "\n".join(lines)
 
 
@@ -166,6 +272,8 @@ def main(argv=None) -> None:
     parser.add_argument("--frequencies", default="0.2,0.5", help="the protocol's steps [Hz] (default 0.2,0.5)")
     parser.add_argument("--periods", type=float, default=6, help="periods per step (default 6)")
     parser.add_argument("--mode", choices=["per-step", "whole-trial"], default="per-step")
+    parser.add_argument("--shared", action="store_true",
+                        help="all eight gains common to all steps, in the prediction and the fit (whole-trial)")
     parser.add_argument("--quick", action="store_true", help="one body, 4 seeds")
     parser.add_argument("--out", default="study-design-validation")
     args = parser.parse_args(argv)
@@ -173,10 +281,16 @@ def main(argv=None) -> None:
     count = args.bodies or (1 if args.quick else 3)
     frequencies = [float(f) for f in args.frequencies.split(",")]
     out = Path(args.out)
-    table = run(out, bodies(count), seeds, frequencies, args.periods, args.mode)
+    if args.shared and args.mode != "whole-trial":
+        parser.error("--shared needs --mode whole-trial")
+    shared = tuple(GAIN_NAMES) if args.shared else ()
+    table, events = run(out, bodies(count), seeds, frequencies, args.periods, args.mode, shared)
     result = summary(table)
     result.to_csv(out / "design_validation_summary.csv", index=False)
-    text = markdown(result, "python studies/design_validation.py " + " ".join(sys.argv[1:] if argv is None else argv))
+    timed = event_summary(events)
+    timed.to_csv(out / "design_validation_events_summary.csv", index=False)
+    text = markdown(result, "python studies/design_validation.py " + " ".join(sys.argv[1:] if argv is None else argv),
+                    timed)
     (out / "summary.md").write_text(text + "\n", encoding="utf-8")
     print(text)
 
