@@ -129,8 +129,11 @@ def _fitted_events(body: str, seed: int, table, predicted: pd.DataFrame, predict
             for e, se in result.event_se_s.items():
                 event_se[e] = min(se, event_se.get(e, np.inf))
     rows = []
-    for i, (p, q) in enumerate(zip(predicted.itertuples(), predicted_fit.itertuples(), strict=True)):
+    for i, p in enumerate(predicted.itertuples()):
         near = p.twin_time_s if np.isfinite(p.twin_time_s) else p.time_s
+        # Per step, each step whose window reaches the event timed it at the twin's fit: the nearest.
+        same = predicted_fit[predicted_fit.kind == p.kind]
+        q = same.iloc[int(np.argmin(np.abs(same.time_s.to_numpy() - near)))]
         found = [(abs(ev.time - near), e, ev) for e, ev in enumerate(schedule.events if schedule else ())
                  if ev.kind == p.kind and ev.window[0] <= near <= ev.window[1]]
         _, e, ev = min(found, key=lambda t: t[0]) if found else (None, None, None)

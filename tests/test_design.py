@@ -161,19 +161,34 @@ def test_the_whole_trial_prediction_times_the_take_over(body):
     assert (pooled.se > 0).all()
 
 
-def test_the_twins_fit_starts_the_take_over_where_the_fit_would():
+def test_the_take_over_sits_at_the_twins_own_and_the_twins_fit_converges():
     """A body of the validation study (random body 1), 0.2 then 0.5 Hz per step: the take-over
-    estimated from the angles' coordination lies 1.5 s before the twin's (32.53 s against 34.03 s),
-    and the noise-free twin's fit started there ended at Ipopt's iteration limit (the prediction
-    fell back to the truth). Started where runs of the model fit best, as the fit starts it, it
+    the angles' coordination places lies 1.5 s before the twin's own (32.53 s against 34.03 s);
+    there the saturated step's standard errors were off the fits' by up to 1.9 and the noise-free
+    twin's fit ended at Ipopt's iteration limit. The prediction at the truth takes the twin's own
+    take-over; the twin's fit starts it where the fit would (the scan of runs of the model) and
     converges: no fallback note, the event at the twin's take-over, the gains near the truth."""
+    from dipfit.design import _scanned, _twin
+    from dipfit.fitting.api import _fitting_loop as fitting_loop
+
     body = Body.from_anthropometrics(75.2, 1.847, foot_length=0.277, table="deleva-female")
     gains = Gains.from_vector([2771.124, 2443.167, 658.1173, 466.6253, 873.4831, 235.8087, 41.24236, 25.51025])
     loop = ClosedLoop(DIP(body), gains)
-    prediction = predict(loop, stepped([0.2, 0.5], periods=6), noise=Noise(0.133), mode="per-step", at="fit")
-    assert not prediction.table.note.str.contains("noise-free twin's fit ended").any()
-    run = prediction.extra["run"]
+    protocol = stepped([0.2, 0.5], periods=6)
+    truth = predict(loop, protocol, noise=Noise(0.133), mode="per-step")
+    run = truth.extra["run"]
     takeover = run.time[np.flatnonzero(np.diff(run.extra["takeover"]) > 0)[0]]
+    assert abs(truth.events.time_s.iloc[0] - takeover) < 0.015
+    assert truth.events.twin_time_s.iloc[0] == truth.events.time_s.iloc[0]
+    # From the coordination's estimate (1.5 s early) the scan the fit starts from finds it too.
+    _, steps, schedule = _twin(loop, protocol, gains, 100.0)
+    early = schedule.with_time(0, 32.53)
+    fit_loop = fitting_loop(body, saturation=True, strategy="takeover", bos="functional", options=FitOptions())
+    found = _scanned(fit_loop, [Record.of_step(steps[1], early)], early, fit_loop.parameter_vector(gains),
+                     parameter_reference(fit_loop))
+    assert abs(found.events[0].time - takeover) < 0.25
+    prediction = predict(loop, protocol, noise=Noise(0.133), mode="per-step", at="fit")
+    assert not prediction.table.note.str.contains("noise-free twin's fit ended").any()
     event = prediction.events[prediction.events.steps == "[1]"]
     assert abs(event.time_s.iloc[0] - takeover) < 0.1
     step = prediction.table[prediction.table.step == 1]

@@ -24,10 +24,9 @@ low-pass ``F`` (the Jacobian is passed through the same filter: ``J^T Sigma J = 
   predicted standard error exceeds ``MAX_RELATIVE_SE`` of its value. Where the prediction may
   not hold the note says so: a truth within ``NEAR_BOUND_SE`` standard errors of a bound (the fit
   will often end on it), a step whose ankle saturates (the cost bends there, and the profile
-  check may widen the fitted standard error), a take-over the angles' coordination places more
-  than ``TAKEOVER_OFFSET_S`` from the twin's own (the sensitivities are taken at the placed one).
-  With ``at="fit"`` the twin's fit starts each take-over where the fit would, at the time where
-  runs of the model fit the angles best.
+  check may widen the fitted standard error). Each take-over mode change sits at the twin's own
+  take-over (the fit's estimates scatter around it); with ``at="fit"`` the twin's fit starts it
+  where the fit would, at the time where runs of the model fit the angles best.
 - [`optimal_design`][dipfit.design.optimal_design]: an exchange algorithm over candidate steps
   (frequency, periods, one amplitude within a comfortable range, run in increasing frequency)
   under a time budget and the subject's safety (the simulated centre of pressure stays
@@ -64,7 +63,6 @@ __all__ = [
     "DESIGN_FILES",
     "MIN_PERIODS",
     "NEAR_BOUND_SE",
-    "TAKEOVER_OFFSET_S",
     "TRUNCATED_SHARE",
     "Design",
     "Noise",
@@ -104,10 +102,6 @@ MAX_STEP = 1 / 300
 FILTER_TAIL = 10.0
 #: Ankle torque this far [N m] below its nominal (unsaturated) value counts as saturated.
 SATURATED_NM = 1e-3
-#: A take-over the angles' coordination places this far [s] from the twin's own: the sensitivities
-#: of a saturated step change with it (measured: 0.1-0.5 s moved standard errors by up to a factor
-#: of two), and the prediction at the truth notes it.
-TAKEOVER_OFFSET_S = 0.05
 
 
 @dataclass(frozen=True)
@@ -205,8 +199,8 @@ class Prediction:
     samples with the ankle saturated) and ``note`` (why the fit may disagree)."""
     events: pd.DataFrame
     """A row per timed take-over event: ``kind``, ``time_s`` (where the sensitivities were
-    evaluated), ``se_s``, ``steps``, ``twin_time_s`` (when the twin's own take-over share starts
-    to move) and ``note`` (why the fit may disagree)."""
+    evaluated: the twin's own take-over, or the twin's fit's), ``se_s``, ``steps``,
+    ``twin_time_s`` (when the twin's own take-over share starts to move) and ``note``."""
     mode: str
     """``"whole-trial"`` or ``"per-step"``."""
     protocol: Protocol
@@ -291,6 +285,14 @@ def _twin(loop: ClosedLoop, protocol: Protocol, gains: Gains | None, sample_rate
         schedule = estimate_schedule(trial.time, data[["ankle_rad", "hip_rad"]].to_numpy(),
                                      data.frequency_hz.to_numpy(), rise_time=base.rise_time,
                                      decay_time=base.decay_time)
+        # The truth of each mode change is the twin's own take-over, which the fit's estimates
+        # scatter around; the angles' coordination can place it a second or more off (the
+        # validation's bodies: 0.41, 1.50 and 0.77 s), and a saturated step's sensitivities move
+        # with it (standard errors by up to a factor of 2.4 there, of ten at the paper's 0.40 Hz step).
+        for e, event in enumerate(schedule.events):
+            own = _twin_takeover(run, event)
+            if np.isfinite(own):
+                schedule = schedule.with_time(e, own)
     return run, steps, schedule
 
 
@@ -316,10 +318,10 @@ def _record_of(steps, schedule) -> Record:
 def _scanned(fit_loop, records, schedule, truth, p_ref):
     """The schedule with each mode change moved to where runs of the step's model from the truth
     fit the twin's angles best ([`scanned_schedule`][dipfit.fitting.starts.scanned_schedule], the
-    start the fit gives it): the step holding its estimated time, else the first its window
-    reaches. The schedule estimated from the angles' coordination can lie a second or more off
-    the twin's take-over (random body 1 of the validation, 0.5 Hz: 1.5 s), and the NLP's local
-    search of the event time, started there, ended at the iteration limit far from the truth."""
+    start the fit gives it, not knowing the twin's take-over): preferably a time inside a step's
+    span, from the step holding its current time. Started instead where the angles' coordination
+    placed it, 1.5 s off the twin's take-over (random body 1 of the validation, 0.5 Hz), the NLP's
+    local search of the event time ended at the iteration limit far from the truth."""
     from dipfit.fitting.starts import scanned_schedule
 
     if schedule is None or not schedule.events:
@@ -485,18 +487,8 @@ def predict(loop: ClosedLoop, protocol: Protocol, *, gains: Gains | None = None,
         cov, undetermined, problem, values, where = _problem_prediction(
             fit_loop, recs, schedule, tuple(shared), bounds, options, p_ref, truth, run, noise, sample_rate, timed, at)
         n_x0 = 4 * len(recs)
-        offsets = {}  # event -> (twin's take-over [s], the note), where the estimate lies off it
-        for e in problem.event_index if at == "truth" or where else ():
-            event = problem.schedule.events[e]
-            twin = _twin_takeover(run, event)
-            if abs(twin - event.time) > TAKEOVER_OFFSET_S:
-                offsets[e] = (twin, f"the take-over is placed at {event.time:.2f} s, where the angles' coordination "
-                                    f"puts it, {abs(twin - event.time):.2f} s from the twin's own ({twin:.2f} s): "
-                                    "the sensitivities are taken there and the fit, which times it, may disagree; "
-                                    "at='fit' takes them at the twin's fit")
         for local, k in enumerate(indices):
             step = steps[k]
-            off = [note for twin, note in offsets.values() if step.time[0] <= twin <= step.time[-1] + step.dt]
             index = n_x0 + problem.layout.params[local]
             se = np.sqrt(np.diag(cov)[index])
             saturated = _saturated(run, step)
@@ -523,7 +515,6 @@ def predict(loop: ClosedLoop, protocol: Protocol, *, gains: Gains | None = None,
                 if saturated > 0 and not structural:
                     notes.append(f"ankle saturated {saturated:.0%} of the step: the cost bends there, the fit's "
                                  "profile check may widen the SE")
-                notes += off
                 rows.append({"step": k, "frequency_hz": step.frequency, "direction": step.direction,
                              "visit": step.visit, "parameter": name, "truth": value,
                              "at": float(values[local, j]),
@@ -535,7 +526,7 @@ def predict(loop: ClosedLoop, protocol: Protocol, *, gains: Gains | None = None,
             event = problem.schedule.events[e]
             event_rows.append({"kind": event.kind, "time_s": event.time,
                                "se_s": float(np.sqrt(cov[n_x0 + col, n_x0 + col])), "steps": str(indices),
-                               "twin_time_s": _twin_takeover(run, event), "note": offsets.get(e, (0, where))[1]})
+                               "twin_time_s": _twin_takeover(run, event), "note": where})
     table = pd.DataFrame(rows)
     events = pd.DataFrame(event_rows, columns=["kind", "time_s", "se_s", "steps", "twin_time_s", "note"])
     if mode == "per-step" and len(events):
