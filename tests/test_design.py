@@ -17,7 +17,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from dipfit import DIP, Body, ClosedLoop, chirp, stepped
+from dipfit import DIP, Body, ClosedLoop, Gains, chirp, stepped
 from dipfit._names import GAIN_NAMES
 from dipfit.cli import PRODUCES, main
 from dipfit.design import DESIGN_FILES, ORDERS, Noise, _arranged, criterion, optimal_design, predict
@@ -161,6 +161,40 @@ def test_the_whole_trial_prediction_times_the_take_over(body):
     pooled = prediction.pooled()
     assert list(pooled.parameter[:2]) == ["kp_ankle", "kp_hip"]
     assert (pooled.se > 0).all()
+
+
+def test_the_take_over_sits_at_the_twins_own_and_the_twins_fit_converges():
+    """A body of the validation study (random body 1), 0.2 then 0.5 Hz per step: the take-over
+    the angles' coordination places lies 1.5 s before the twin's own (32.53 s against 34.03 s);
+    there the saturated step's standard errors were off the fits' by up to 1.9 and the noise-free
+    twin's fit ended at Ipopt's iteration limit. The prediction at the truth takes the twin's own
+    take-over; the twin's fit starts it where the fit would (the scan of runs of the model) and
+    converges: no fallback note, the event at the twin's take-over, the gains near the truth."""
+    from dipfit.design import _scanned, _twin
+    from dipfit.fitting.api import _fitting_loop as fitting_loop
+
+    body = Body.from_anthropometrics(75.2, 1.847, foot_length=0.277, table="deleva-female")
+    gains = Gains.from_vector([2771.124, 2443.167, 658.1173, 466.6253, 873.4831, 235.8087, 41.24236, 25.51025])
+    loop = ClosedLoop(DIP(body), gains)
+    protocol = stepped([0.2, 0.5], periods=6)
+    truth = predict(loop, protocol, noise=Noise(0.133), mode="per-step")
+    run = truth.extra["run"]
+    takeover = run.time[np.flatnonzero(np.diff(run.extra["takeover"]) > 0)[0]]
+    assert abs(truth.events.time_s.iloc[0] - takeover) < 0.015
+    assert truth.events.twin_time_s.iloc[0] == truth.events.time_s.iloc[0]
+    # From the coordination's estimate (1.5 s early) the scan the fit starts from finds it too.
+    _, steps, schedule = _twin(loop, protocol, gains, 100.0)
+    early = schedule.with_time(0, 32.53)
+    fit_loop = fitting_loop(body, saturation=True, strategy="takeover", bos="functional", options=FitOptions())
+    found = _scanned(fit_loop, [Record.of_step(steps[1], early)], early, fit_loop.parameter_vector(gains),
+                     parameter_reference(fit_loop))
+    assert abs(found.events[0].time - takeover) < 0.25
+    prediction = predict(loop, protocol, noise=Noise(0.133), mode="per-step", at="fit")
+    assert not prediction.table.note.str.contains("noise-free twin's fit ended").any()
+    event = prediction.events[prediction.events.steps == "[1]"]
+    assert abs(event.time_s.iloc[0] - takeover) < 0.1
+    step = prediction.table[prediction.table.step == 1]
+    assert np.all(np.abs(step["at"] / step.truth - 1) < 0.02)
 
 
 def test_the_exchange_reaches_the_brute_force_optimum_of_a_small_candidate_set(linear_loop):
@@ -354,7 +388,7 @@ def test_predicted_standard_errors_match_the_fits_of_noisy_twins(tmp_path):
     spec = importlib.util.spec_from_file_location("design_validation", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
-    table = module.run(tmp_path, module.bodies(1), 12, [0.2, 0.5], 6, "per-step")
+    table, _ = module.run(tmp_path, module.bodies(1), 12, [0.2, 0.5], 6, "per-step")
     result = module.summary(table)
     ok = result[(result.flag_predicted == "ok") & (result.ok_seeds >= 10)]
     assert len(ok) >= 14
