@@ -172,6 +172,8 @@ def main(argv=None) -> None:
         design = optimal_design(loop, budget=436.0, objective="targeted", parameters=TARGET, margin=args.margin,
                                 noise=noise)
         designed = pooled_se(loop, design.protocol, noise)
+        print(design.orders[["order", "sequence_value", "safe", "chosen"]].to_string(index=False)
+              + f"\n  (the steps from standing: {design.value:.4g})", flush=True)
         shortest = _shortest(loop, paper, noise, args.margin, args.resolution, (design, designed))
         row = {"body": case["name"], "noise": noise.describe(),
                "design_436": "; ".join(f"{f:g} Hz x {p}" for f, p in zip(design.steps.frequency_hz,

@@ -299,15 +299,22 @@ def _twin(loop: ClosedLoop, protocol: Protocol, gains: Gains | None, sample_rate
         schedule = estimate_schedule(trial.time, data[["ankle_rad", "hip_rad"]].to_numpy(),
                                      data.frequency_hz.to_numpy(), rise_time=base.rise_time,
                                      decay_time=base.decay_time)
-        # The truth of each mode change is the twin's own take-over, which the fit's estimates
-        # scatter around; the angles' coordination can place it a second or more off (the
-        # validation's bodies: 0.41, 1.50 and 0.77 s), and a saturated step's sensitivities move
-        # with it (standard errors by up to a factor of 2.4 there, of ten at the paper's 0.40 Hz step).
-        for e, event in enumerate(schedule.events):
-            own = _twin_takeover(run, event)
-            if np.isfinite(own):
-                schedule = schedule.with_time(e, own)
+        schedule = _own_takeovers(run, schedule)
     return run, steps, schedule
+
+
+def _own_takeovers(run, schedule):
+    """The schedule with each mode change at the twin's own take-over.
+
+    The truth of each mode change is the twin's own take-over, which the fit's estimates scatter
+    around; the angles' coordination can place it a second or more off (the validation's bodies:
+    0.41, 1.50 and 0.77 s), and a saturated step's sensitivities move with it (standard errors by
+    up to a factor of 2.4 there, of ten at the paper's 0.40 Hz step)."""
+    for e, event in enumerate(schedule.events):
+        own = _twin_takeover(run, event)
+        if np.isfinite(own):
+            schedule = schedule.with_time(e, own)
+    return schedule
 
 
 def _states(run, record: Record) -> np.ndarray:
@@ -655,8 +662,8 @@ def _candidate(loop, gains, frequency, amplitude, max_periods, sample_rate, nois
     schedule = None
     base = loop.strategy.base if isinstance(loop.strategy, GivenShare) else loop.strategy
     if isinstance(base, Takeover) and loop.saturation:
-        schedule = estimate_schedule(step.time, step.q, np.full(step.n, frequency), rise_time=base.rise_time,
-                                     decay_time=base.decay_time)
+        schedule = _own_takeovers(run, estimate_schedule(step.time, step.q, np.full(step.n, frequency),
+                                                         rise_time=base.rise_time, decay_time=base.decay_time))
     record = Record.of_step(step, schedule)
     p_ref = parameter_reference(fit_loop)
     truth = fit_loop.parameter_vector(gains)
