@@ -596,7 +596,12 @@ def _candidate(loop, gains, frequency, amplitude, max_periods, sample_rate, nois
 
 
 def _prior(loop: ClosedLoop, gains: Gains, members: int, spread: float, seed: int):
-    """[(loop, gains)]: the subject, then ``members - 1`` bodies and gains within ``spread``."""
+    """[(loop, gains)]: the subject, then ``members - 1`` bodies and gains within ``spread``.
+
+    A member is the subject's loop (its gravity, saturation, strategy, base of support, memory,
+    passive model and delay) on another body, with the member's gains as its own. A draw that is
+    not a body (BodyError) or whose gains cannot hold it upright (ControllerError) is drawn again.
+    """
     from dipfit.anthropometrics import Body
     from dipfit.model import DIP
 
@@ -610,10 +615,14 @@ def _prior(loop: ClosedLoop, gains: Gains, members: int, spread: float, seed: in
                                               foot_length=body.foot.length * (1 + (scale[2] - 1) / 5))
         except DipfitError:  # an implausible draw: drawn again
             continue
-        member = ClosedLoop(DIP(other), saturation=loop.saturation, strategy=loop.strategy,
-                            sharpness=loop.sharpness, bos=loop.bos if loop.bos_name == "explicit" else loop.bos_name,
-                            passive=loop.passive)
         other_gains = Gains.from_vector(gains.to_vector() * rng.uniform(1 - spread, 1 + spread, 8))
+        try:
+            member = ClosedLoop(DIP(other, gravity=loop.dip.gravity), other_gains, saturation=loop.saturation,
+                                strategy=loop._requested_strategy, sharpness=loop.sharpness,
+                                bos=loop.bos if loop.bos_name == "explicit" else loop.bos_name,
+                                memory=loop.memory, passive=loop.passive, delay=loop.delay)
+        except DipfitError:  # gains that cannot hold this body upright: drawn again
+            continue
         out.append((member, other_gains))
     return out
 
