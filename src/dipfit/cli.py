@@ -154,6 +154,18 @@ def _jobs(text: str) -> int:
     return value
 
 
+def _prior_members(text: str) -> int:
+    """--prior of dipfit design: the subject and N-1 other members, a whole number N >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: give a whole number of members, at least 1 (1: the subject "
+                                         "alone)")
+    return value
+
+
 def _parameter_names(text: str) -> list[str]:
 
     names = list(PASSIVE) if text.strip() == "passive" else [n.strip() for n in text.split(",") if n.strip()]
@@ -774,7 +786,7 @@ def build_parser() -> argparse.ArgumentParser:
     design.add_argument("--lowpass", type=float, metavar="HZ", help="the motion capture's low-pass [Hz] (default none)")
     design.add_argument("--rate", type=float, default=100.0, metavar="HZ", help="the lab's sampling rate [Hz] "
                                                                                "(default 100)")
-    design.add_argument("--prior", type=int, default=1, metavar="N",
+    design.add_argument("--prior", type=_prior_members, default=1, metavar="N",
                         help="average the criterion over the subject and N-1 bodies and gains within 25 %% "
                              "(default 1: the subject alone)")
     design.add_argument("--out", required=True, metavar="DIR", help="output folder")
