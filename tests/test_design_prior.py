@@ -186,3 +186,26 @@ def test_dipfit_design_refuses_a_prior_that_is_not_a_whole_number_of_members(tmp
     assert f"--prior: '{value}'" in lines[0] and "at least 1" in lines[0]
     assert captured.out == ""
     assert not out.exists()
+
+
+@pytest.mark.slow
+def test_the_prior_study_runs_and_judges_both_designs_on_the_same_fresh_draws(tmp_path):
+    """studies/design_prior.py --quick: the nominal and the prior's design, each judged on the
+    nominal subject and the same three fresh members; every criterion finite and positive."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import pandas as pd
+
+    script = Path(__file__).resolve().parents[1] / "studies" / "design_prior.py"
+    result = subprocess.run([sys.executable, str(script), "--quick", "--out", str(tmp_path)], capture_output=True,
+                            text=True)
+    assert result.returncode == 0, result.stderr
+    table = pd.read_csv(tmp_path / "design_prior.csv")
+    assert sorted(table.prior.unique()) == [1, 3]
+    for _, group in table.groupby("prior"):
+        assert list(group.member) == [-1, 0, 1, 2]
+    assert (table.groupby("member").mass_kg.nunique() == 1).all()  # the same members for both designs
+    assert np.isfinite(table.criterion).all() and (table.criterion > 0).all()
+    assert "draws where the prior design is better" in (tmp_path / "summary.md").read_text()
