@@ -215,6 +215,21 @@ def test_the_exchange_reaches_the_brute_force_optimum_of_a_small_candidate_set(l
     assert (design.steps.periods >= 3).all()
 
 
+def test_under_low_passed_noise_the_exchange_minimises_the_fits_sandwich_covariance(linear_loop):
+    """The fit is unweighted least squares: under low-passed noise its covariance is the sandwich
+    A^-1 B A^-1, not the inverse information. A one-step design's criterion, from the candidate's
+    information and meat, is the whole prediction's (which filters the Jacobian), to 1e-3; the
+    white-noise formula misses it by more than 5 % at a 2 Hz low-pass."""
+    noise = Noise(0.1, lowpass_hz=2.0)
+    design = optimal_design(linear_loop, budget=14, objective="A", frequencies=(0.3,), periods=(4, 4),
+                            amplitudes=(0.05,), margin=0.0, noise=noise)
+    pooled = predict(linear_loop, design.protocol, noise=noise, shared=GAIN_NAMES).pooled()
+    predicted = float(np.sum(pooled.relative_se ** 2))
+    assert design.value == pytest.approx(predicted, rel=1e-3)
+    white = criterion(design.information[0, 0, 0, 4], "A", tuple(range(8)))
+    assert abs(white / predicted - 1) > 0.05
+
+
 def test_the_orders_are_permutations_that_go_up_and_down_by_at_most_two_steps():
     for n in range(1, 9):
         for order in ORDERS[1:]:
@@ -319,6 +334,12 @@ def test_design_refuses_what_it_cannot_compute(linear_loop):
         optimal_design(linear_loop, budget=100, objective="E")
     with pytest.raises(DesignError, match="--parameters"):
         optimal_design(linear_loop, budget=100, objective="targeted")
+    with pytest.raises(DesignError, match="whole number of at least 1"):
+        optimal_design(linear_loop, budget=100, prior=0)
+    with pytest.raises(DesignError, match="spread"):
+        optimal_design(linear_loop, budget=100, prior=3, spread=1.5)
+    with pytest.raises(DesignError, match="order"):
+        optimal_design(linear_loop, budget=100, order="random")
     with pytest.raises(DesignError, match="no design fits"):
         optimal_design(linear_loop, budget=1.0, frequencies=(0.3,), periods=(3, 4), amplitudes=(0.05,))
 

@@ -106,6 +106,9 @@ ORDERS = ("best", "increasing", "decreasing", "up-down", "down-up")
 #: Times a design is chosen again without the step where, in every order, the sequence took the
 #: CoP past the margin, before the design is returned unsafe (``Design.sequence_safe``).
 MAX_REPAIRS = 4
+#: Draws of the prior's bodies and gains before it is given up (``_prior``): an implausible body or
+#: gains that cannot hold it upright are drawn again.
+MAX_PRIOR_DRAWS = 1000
 #: Longest RK4 step of the twin's simulation [s] (the default step at 100 Hz).
 MAX_STEP = 1 / 300
 #: Cut-off periods of zero padding either side of a record when its Jacobian is low-passed
@@ -593,6 +596,10 @@ class Design:
     """The candidates' Fisher information of the gains relative to their values after each whole
     number of periods: (prior members, amplitudes, frequencies, most periods + 1, 8, 8), zero
     below the fewest periods."""
+    meat: np.ndarray = field(default=None, repr=False)
+    """Under low-passed noise, the candidates' projected meat of the fit's sandwich covariance
+    (``_candidate``; same shape as ``information``; None for white noise, where it equals the
+    information)."""
     order: str = "increasing"
     """The order the steps run in (one of ``ORDERS`` but ``best``)."""
     sequence_value: float = np.nan
@@ -639,6 +646,22 @@ def criterion(information: np.ndarray, objective: str, parameters: tuple[int, ..
     return float(np.trace(cov))
 
 
+def _sandwich_criterion(information: np.ndarray, meat: np.ndarray, objective: str,
+                        parameters: tuple[int, ...]) -> float:
+    """The criterion of the covariance ``M^-1 T M^-1`` (``_candidate``: the fit's sandwich under
+    low-passed noise) of the relative information ``M`` and meat ``T``; inf where ``M`` is
+    singular."""
+    values = np.linalg.eigvalsh(information)
+    if not values[0] > 1e-12 * max(values[-1], 1e-300):
+        return np.inf
+    inverse = np.linalg.inv(information)
+    cov = (inverse @ meat @ inverse)[np.ix_(parameters, parameters)]
+    if objective == "D":
+        sign, logdet = np.linalg.slogdet(cov)
+        return float(logdet) if sign > 0 else np.inf
+    return float(np.trace(cov))
+
+
 def _inside_margin(run, margin: float) -> tuple[bool, float, float]:
     """(safe, CoP min, CoP max [m]): whether a run stayed upright with its centre of pressure
     ``margin`` inside the base of support (within 1 um: the saturation's own edge)."""
@@ -648,14 +671,24 @@ def _inside_margin(run, margin: float) -> tuple[bool, float, float]:
 
 
 def _candidate(loop, gains, frequency, amplitude, max_periods, sample_rate, noise, options, margin):
-    """(cumulative information (max_periods + 1, 8, 8) of a step of ``frequency`` after P periods,
-    marginalised over its initial state and event times, relative to the truth; safe; CoP range)."""
+    """(information, meat, safe, CoP min, CoP max) of a step of ``frequency`` after each whole
+    number of periods P, relative to the truth, its initial state and event times marginalised.
+
+    The fit is unweighted least squares, so its covariance is the sandwich
+    ``A^-1 B A^-1`` (``A = J^T J / sigma^2``, ``B = J^T Sigma J / sigma^4``). With the unknowns
+    split into the gains ``g`` (shared by the steps) and the step's own nuisances ``n``, the gains'
+    block of the sandwich over several steps is ``M^-1 T M^-1`` with ``M = sum S_k`` and
+    ``T = sum T_k``: each step's Schur complement ``S = A_gg - A_gn A_nn^+ A_ng`` (the
+    information) and projected meat ``T = P B P^T``, ``P = [I, -A_gn A_nn^+]``. Both add over
+    steps. For white noise ``B = A`` and ``T = S``; the meat is returned as None then.
+    """
     protocol = stepped([frequency], periods=max_periods, amplitude=amplitude)
     run = simulate(loop, protocol, gains=gains, sample_rate=sample_rate, substeps=_substeps(sample_rate))
     safe, cop_min, cop_max = _inside_margin(run, margin)
     info = np.zeros((max_periods + 1, 8, 8))
+    meat = None if noise.lowpass_hz is None else np.zeros_like(info)
     if not run.success:
-        return info, False, cop_min, cop_max
+        return info, meat, False, cop_min, cop_max
     fit_loop = _fitting_loop(loop, options)
     data = run.to_dataframe()[["time_s", "frequency_hz", "target_m", "ankle_rad", "hip_rad"]]
     step = Trial(Path("candidate"), data, loop.dip.body, float(sample_rate), "design candidate").fit_steps()[0]
@@ -673,7 +706,7 @@ def _candidate(loop, gains, frequency, amplitude, max_periods, sample_rate, nois
     w[problem.layout.params[0]] = truth / p_ref
     jacobian, _, _ = unknowns_jacobian(problem, w)
     if not np.all(np.isfinite(jacobian)):
-        return info, False, cop_min, cop_max
+        return info, meat, False, cop_min, cop_max
     sigma2 = np.radians(noise.sd_deg) ** 2
     cols = 4 + problem.layout.params[0][:8]
     # Relative units: d angle / d ln p.
@@ -684,12 +717,21 @@ def _candidate(loop, gains, frequency, amplitude, max_periods, sample_rate, nois
     rows = jacobian[:, order].reshape(record.n, 2, -1)
     per_sample = np.einsum("nai,naj->nij", rows, rows) / sigma2
     cumulative = np.cumsum(per_sample, axis=0)
+    if meat is not None:  # the filtered Jacobian's rows, the record's padding either side
+        filtered = noise.noisy_jacobian(jacobian[:, order], sample_rate, (record.n,))
+        filtered = filtered.reshape(-1, 2, filtered.shape[1])
+        pad = (len(filtered) - record.n) // 2
+        cumulative_meat = np.cumsum(np.einsum("nai,naj->nij", filtered, filtered), axis=0) / sigma2 ** 2
     for periods in range(2, max_periods + 1):
         n = min(int(round(periods / frequency * sample_rate)) + 1, record.n) - 1
         full = cumulative[n]
         a, b, c = full[:8, :8], full[:8, 8:], full[8:, 8:]
-        info[periods] = a - b @ np.linalg.pinv(c, hermitian=True) @ b.T
-    return info, safe, cop_min, cop_max
+        projection = b @ np.linalg.pinv(c, hermitian=True)
+        info[periods] = a - projection @ b.T
+        if meat is not None:
+            p_k = np.hstack([np.eye(8), -projection])
+            meat[periods] = p_k @ cumulative_meat[pad + n] @ p_k.T
+    return info, meat, safe, cop_min, cop_max
 
 
 def _prior(loop: ClosedLoop, gains: Gains, members: int, spread: float, seed: int):
@@ -705,7 +747,9 @@ def _prior(loop: ClosedLoop, gains: Gains, members: int, spread: float, seed: in
     out = [(loop, gains)]
     rng = np.random.default_rng(seed)
     body = loop.dip.body
-    while len(out) < members:
+    for _ in range(MAX_PRIOR_DRAWS):
+        if len(out) == members:
+            break
         scale = rng.uniform(1 - spread, 1 + spread, 3)
         try:
             other = Body.from_anthropometrics(body.mass * scale[0], body.height * (1 + (scale[1] - 1) / 5),
@@ -721,6 +765,9 @@ def _prior(loop: ClosedLoop, gains: Gains, members: int, spread: float, seed: in
         except DipfitError:  # gains that cannot hold this body upright: drawn again
             continue
         out.append((member, other_gains))
+    if len(out) < members:
+        raise DesignError(f"the prior: {len(out)} of {members} members in {MAX_PRIOR_DRAWS} draws within {spread:.0%} "
+                          "of the subject could stand; give a smaller spread or fewer members")
     return out
 
 
@@ -818,17 +865,26 @@ def optimal_design(loop: ClosedLoop, *, budget: float, objective: str = "A", par
     gains = gains or loop.gains
     frequencies = tuple(round(0.10 + 0.05 * k, 2) for k in range(15)) if frequencies is None else tuple(frequencies)
     index = tuple(GAIN_NAMES.index(p) for p in parameters)
-    members = _prior(loop, gains, max(1, int(prior)), spread, seed)
+    if not (float(prior).is_integer() and prior >= 1):
+        raise DesignError(f"prior = {prior}: the members of the prior, a whole number of at least 1 (1: the subject "
+                          "alone)")
+    if not 0 <= spread < 1:
+        raise DesignError(f"spread = {spread}: the prior's relative spread, at least 0 and below 1 (0.25: within "
+                          "25 %)")
+    members = _prior(loop, gains, int(prior), spread, seed)
     total = len(members) * len(frequencies) * len(amplitudes)
     infos = np.zeros((len(members), len(amplitudes), len(frequencies), high_p + 1, 8, 8))
+    meats = None if noise.lowpass_hz is None else np.zeros_like(infos)
     safe = np.zeros((len(amplitudes), len(frequencies)), bool)
     candidate_rows, done = [], 0
     for m, (member, member_gains) in enumerate(members):
         for a, amplitude in enumerate(amplitudes):
             for f, frequency in enumerate(frequencies):
-                info, ok, cop_min, cop_max = _candidate(member, member_gains, frequency, amplitude, high_p,
+                info, meat, ok, cop_min, cop_max = _candidate(member, member_gains, frequency, amplitude, high_p,
                                                         sample_rate, noise, options, margin)
                 infos[m, a, f] = info
+                if meats is not None:
+                    meats[m, a, f] = meat
                 safe[a, f] = ok if m == 0 else safe[a, f] and ok
                 if m == 0:
                     candidate_rows.append({"frequency_hz": frequency, "amplitude_m": amplitude, "safe": ok,
@@ -837,7 +893,8 @@ def optimal_design(loop: ClosedLoop, *, budget: float, objective: str = "A", par
                 if progress is not None:
                     progress(done, total, f"candidate {frequency:.2f} Hz at {amplitude:.2f} m "
                                           f"({'safe' if ok else 'unsafe'})")
-    candidates = pd.DataFrame(candidate_rows)
+    # A candidate is used where it is safe for the subject and every member of the prior.
+    candidates = pd.DataFrame(candidate_rows).assign(safe_for_prior=safe.ravel().copy())
     duration = 1.0 / np.asarray(frequencies)
 
     def value(a: int, counts: np.ndarray) -> float:
@@ -845,7 +902,11 @@ def optimal_design(loop: ClosedLoop, *, budget: float, objective: str = "A", par
             return np.inf
         used = np.flatnonzero(counts)
         total_info = infos[:, a, used, counts[used]].sum(axis=1)
-        return float(np.mean([criterion(total_info[m], objective, index) for m in range(len(members))]))
+        if meats is None:
+            return float(np.mean([criterion(total_info[m], objective, index) for m in range(len(members))]))
+        total_meat = meats[:, a, used, counts[used]].sum(axis=1)
+        return float(np.mean([_sandwich_criterion(total_info[m], total_meat[m], objective, index)
+                              for m in range(len(members))]))
 
     dropped = []
     for _ in range(MAX_REPAIRS + 1):
@@ -887,7 +948,7 @@ def optimal_design(loop: ClosedLoop, *, budget: float, objective: str = "A", par
                           "amplitude_m": float(amplitudes[a])})
     paper_value = _paper_value(value, frequencies, amplitudes, safe, high_p)
     return Design(protocol, steps, objective, parameters, current, paper_value, time.perf_counter() - started,
-                  candidates, infos, order=str(chosen.order), sequence_value=float(chosen.sequence_value),
+                  candidates, infos, meat=meats, order=str(chosen.order), sequence_value=float(chosen.sequence_value),
                   sequence_safe=bool(chosen.safe), orders=orders, dropped=tuple(dropped))
 
 
