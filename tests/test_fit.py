@@ -615,6 +615,9 @@ def test_a_whole_trial_step_apart_from_its_per_step_fit_is_not_identifiable():
     assert split.flags["kp_ankle"] == "not_identifiable" and split.extra["per_step_disagrees"] == ["kp_ankle"]
     assert all(split.flags[n] == "ok" for n in names[1:])
     assert "another solution" in split.message and "kp_ankle" in split.message
+    # A shared estimate is every step's: one step's own fit does not judge it.
+    shared = agreement_checked(replace(base, shared=("kp_ankle",), extra={"per_step": apart}))
+    assert shared.flags["kp_ankle"] == "ok" and shared.extra["per_step_disagrees"] == []
 
 
 def fit_result_like(values, se, names):

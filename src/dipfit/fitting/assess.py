@@ -367,7 +367,12 @@ AGREEMENT_SE = 2.0
 def agreement_checked(result: FitResult) -> FitResult:
     """``result`` (a whole-trial step) with the parameters ok in both it and its per-step fit
     (``extra["per_step"]``) but further apart than AGREEMENT_SE standard errors flagged
-    ``not_identifiable``, named in ``extra["per_step_disagrees"]`` and in the message."""
+    ``not_identifiable``, named in ``extra["per_step_disagrees"]`` and in the message.
+
+    A parameter shared by all steps is not compared: its estimate is every step's, which one
+    step's data alone do not determine (as the profile check leaves it), and a shared estimate
+    must carry one flag, not one per step (flagged at one step and ok at another in 13 of 60
+    twins of a two-step protocol, by the per-step fit that happened to scatter)."""
     per_step = result.extra.get("per_step")
     if not result.success or per_step is None or not per_step.success:
         return result
@@ -375,7 +380,8 @@ def agreement_checked(result: FitResult) -> FitResult:
     with np.errstate(invalid="ignore"):
         z = np.abs(ours - theirs) / np.fmax(result.se, per_step.se)
     apart = [name for j, name in enumerate(result.names)
-             if result.flags[name] == Flag.OK and per_step.flags.get(name) == Flag.OK and not z[j] <= AGREEMENT_SE]
+             if result.flags[name] == Flag.OK and per_step.flags.get(name) == Flag.OK and not z[j] <= AGREEMENT_SE
+             and name not in result.shared]
     if not apart:
         return replace(result, extra={**result.extra, "per_step_disagrees": []})
     flags = {**result.flags, **dict.fromkeys(apart, Flag.NOT_IDENTIFIABLE)}
