@@ -34,6 +34,7 @@ from dipfit.errors import DesignError
 from dipfit.fitting import fit
 from dipfit.io.trial import Trial
 from dipfit.metrics import butterworth
+from dipfit.protocols import Protocol
 from dipfit.simulation import simulate
 
 TARGET = ("stiffness_ankle", "stiffness_hip")
@@ -150,12 +151,19 @@ def main(argv=None) -> None:
     parser.add_argument("--margin", type=float, default=0.0)
     parser.add_argument("--only", help="the bodies to run, by index (0: the paper's subject), e.g. 1,2")
     parser.add_argument("--cache", help="the Monte-Carlo fits' cache (default OUT/monte_carlo.csv)")
+    parser.add_argument("--from-cache", metavar="CSV",
+                        help="no run: the Monte-Carlo table and figure of the fits in this cache, into --out")
     parser.add_argument("--report", nargs="+", metavar="CSV",
                         help="no run: the summary and figure of these design_answer.csv files, into --out")
     parser.add_argument("--out", default="study-design-answer")
     args = parser.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    if args.from_cache:
+        table = cache_table(Path(args.from_cache), args.bodies)
+        table.to_csv(out / "design_answer_cache.csv", index=False)
+        cache_report(table, out)
+        return
     if args.report:
         report(pd.concat([pd.read_csv(path) for path in args.report], ignore_index=True), out)
         return
@@ -211,6 +219,74 @@ def main(argv=None) -> None:
         rows.append(row)
         pd.DataFrame(rows).to_csv(out / "design_answer.csv", index=False)
     report(pd.DataFrame(rows), out)
+
+
+def _protocol_of(key: str) -> Protocol:
+    """The protocol a Monte-Carlo cache key names (``_protocol_key``)."""
+    freqs, bounds, amplitude = key.split("|")
+    return Protocol("stepped", tuple(float(f) for f in freqs.split(";")),
+                    tuple(float(b) for b in bounds.split(";")), float(amplitude))
+
+
+def _steps_text(protocol: Protocol) -> str:
+    periods = np.diff(protocol.boundaries) * np.asarray(protocol.frequencies)
+    return "; ".join(f"{f:g} Hz x {p:.0f}" for f, p in zip(protocol.frequencies, periods, strict=True))
+
+
+def cache_table(cache: Path, count: int) -> pd.DataFrame:
+    """The Monte-Carlo confirmation from the fits in ``cache`` alone, whatever number of seeds each
+    protocol reached: per body, its protocols (the paper's; of the others, the longest is the
+    436 s design, a shorter one the shortest design), each protocol's predicted pooled SEs of the
+    stiffnesses (predicted again here), the spread of the converged fits' estimates and their
+    median fitted SE."""
+    fits = pd.read_csv(cache)
+    paper_key = _protocol_key(stepped())
+    cases = _bodies(count)
+    rows = []
+    for b, group in fits.groupby("body"):
+        case = cases[int(b)]
+        loop = ClosedLoop(DIP(case["body"]), case["gains"])
+        keys = sorted(group.protocol.unique(), key=lambda k: -_protocol_of(k).duration)
+        others = [k for k in keys if k != paper_key]
+        tags = {paper_key: "paper"} | dict(zip(others, ("design", "shortest"), strict=False))
+        row = {"body": case["name"], "noise": case["noise"].describe()}
+        for key, tag in tags.items():
+            protocol = _protocol_of(key)
+            done = group[group.protocol == key].drop_duplicates("seed")
+            ok = done[np.isfinite(done.stiffness_ankle)]
+            predicted = pooled_se(loop, protocol, case["noise"])
+            row[f"{tag}_protocol"] = _steps_text(protocol) + f" at {protocol.amplitude:g} m"
+            row[f"{tag}_duration_s"] = protocol.duration
+            row[f"{tag}_converged"], row[f"{tag}_seeds"] = len(ok), len(done)
+            row[f"{tag}_statuses"] = ", ".join(f"{k} {v}" for k, v in done.status.value_counts().items())
+            for n in TARGET:
+                row[f"{n}_{tag}_se"] = float(predicted[n])
+                row[f"{n}_{tag}_spread"] = float(np.std(ok[n], ddof=1)) if len(ok) > 2 else np.nan
+                row[f"{n}_{tag}_fitted_se"] = float(np.median(ok[f"{n}_se"])) if len(ok) else np.nan
+                row[f"{n}_{tag}_spread_over_predicted"] = row[f"{n}_{tag}_spread"] / row[f"{n}_{tag}_se"]
+        row["shortest_budget_s"] = row.get("shortest_duration_s", np.nan)
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def cache_report(table: pd.DataFrame, out: Path) -> None:
+    """summary.md (the Monte-Carlo table) and design_answer.png of ``cache_table``."""
+    lines = ["| body | protocol | s | converged | predicted SE (ankle, hip) [N m/rad] | spread | spread / predicted | "
+             "fitted SE (median) / predicted |", "|---|---|---|---|---|---|---|---|"]
+    for _, r in table.iterrows():
+        for tag in ("paper", "design", "shortest"):
+            if not isinstance(r.get(f"{tag}_protocol"), str):
+                continue
+            lines.append(f"| {r.body} | {tag} | {r[f'{tag}_duration_s']:.0f} | {r[f'{tag}_converged']:.0f}/"
+                         f"{r[f'{tag}_seeds']:.0f} ({r[f'{tag}_statuses']}) | "
+                         + ", ".join(f"{r[f'{n}_{tag}_se']:.3g}" for n in TARGET) + " | "
+                         + ", ".join(f"{r[f'{n}_{tag}_spread']:.3g}" for n in TARGET) + " | "
+                         + ", ".join(f"{r[f'{n}_{tag}_spread_over_predicted']:.2f}" for n in TARGET) + " | "
+                         + ", ".join(f"{r[f'{n}_{tag}_fitted_se'] / r[f'{n}_{tag}_se']:.2f}" for n in TARGET)
+                         + " |")
+    (out / "summary.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
+    print("\n".join(lines))
+    answer_figure(table, out / "design_answer.png")
 
 
 def report(table: pd.DataFrame, out: Path) -> None:
@@ -280,6 +356,8 @@ def answer_figure(table: pd.DataFrame, path: Path) -> None:
     x = np.arange(len(table))
     for ax, name in zip(axes, TARGET, strict=True):
         for i, (tag, label, colour) in enumerate(protocols):
+            if f"{name}_{tag}_se" not in table:
+                continue
             predicted = table[f"{name}_{tag}_se"].to_numpy(float)
             ax.bar(x + (i - 1) * 0.27, predicted, 0.25, color=colour, label=f"{label}: predicted")
             spread = table.get(f"{name}_{tag}_spread")
