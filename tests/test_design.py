@@ -295,6 +295,30 @@ def test_on_bodies_the_project_does_not_contain_the_order_kept_is_the_best_safe_
     assert float(np.sum(p.relative_se ** 2)) == pytest.approx(design.sequence_value, rel=1e-6)
 
 
+def test_a_sequence_whose_take_over_the_fit_cannot_read_is_not_chosen():
+    """The paper's subject, 0.2 Hz, then 0.5, 0.3 and 0.15 Hz: during the descent the twin's
+    take-over share decays to about 0.5, unseen in the angles' coordination (the schedule the fit
+    reads holds the hip strategy): the fit would not reproduce it. The prediction says so at the
+    steps it concerns, and the design's sequence is given an infinite criterion. A descent whose
+    return to the ankle strategy is seen (0.5, 0.3, 0.2 Hz) is not."""
+    import dipfit.design as design_module
+
+    loop = ClosedLoop(DIP(Body.paper_subject()))
+    missed = _protocol([0.2, 0.5, 0.3, 0.15], [4, 8, 6, 3], 0.10)
+    seen = _protocol([0.1, 0.5, 0.3, 0.2], [3, 10, 8, 6], 0.10)
+    p = predict(loop, missed, shared=GAIN_NAMES)
+    assert p.extra["schedule_mismatch"] > design_module.MISSED_SECONDS
+    noted = p.table[p.table.note.str.contains("misses the twin's mode change")]
+    assert set(noted.frequency_hz) <= {0.3, 0.15} and len(noted)
+    members = [(loop, loop.gains)]
+    value, *_, note = design_module._sequence(members, missed, Noise(), 100.0, 0.0, "A", tuple(range(8)),
+                                              FitOptions())
+    assert value == np.inf and "would not reproduce" in note
+    q = predict(loop, seen, shared=GAIN_NAMES)
+    assert [e for e in q.extra["schedule"].events if e.kind == "decay"]
+    assert q.extra["schedule_mismatch"] == 0 and not q.table.note.str.contains("misses").any()
+
+
 def _protocol(frequencies, periods, amplitude):
     durations = np.asarray(periods) / np.asarray(frequencies)
     boundaries = tuple(np.concatenate([[0.0], np.cumsum(durations)]).tolist())

@@ -106,6 +106,14 @@ ORDERS = ("best", "increasing", "decreasing", "up-down", "down-up")
 #: Times a design is chosen again without the step where, in every order, the sequence took the
 #: CoP past the margin, before the design is returned unsafe (``Design.sequence_safe``).
 MAX_REPAIRS = 4
+#: A twin's take-over share further than this from the schedule the fit reads from its angles,
+#: for longer than ``MISSED_SECONDS``: the fit misses a mode change (a partial switch back during
+#: a descent, say), will not reproduce the step, and on the whole trial may not converge. A
+#: 0.40-0.25 Hz descent decayed random body 1's share to 0.38 unseen, 12.8 s apart by more than
+#: 0.3: 0 of 2 fits converged. A take-over from standing in a first step at 0.8 Hz is apart for
+#: 0.25 s (4 of 4 fits converged); the paper's protocols, 0 s.
+SCHEDULE_MISMATCH = 0.3
+MISSED_SECONDS = 2.0
 #: Draws of the prior's bodies and gains before it is given up (``_prior``): an implausible body or
 #: gains that cannot hold it upright are drawn again.
 MAX_PRIOR_DRAWS = 1000
@@ -363,6 +371,18 @@ def _scanned(fit_loop, records, schedule, truth, p_ref):
     return schedule
 
 
+def _missed_share(run, schedule, step=None) -> float:
+    """Seconds, over a step or the whole run, during which the twin's own take-over share is more
+    than ``SCHEDULE_MISMATCH`` from the schedule's (the one the fit reads from the angles); 0
+    without a take-over."""
+    own = run.extra.get("takeover")
+    if own is None or schedule is None:
+        return 0.0
+    index = slice(None) if step is None else slice(step.start, step.start + step.n)
+    apart = np.abs(schedule.share(run.time[index]) - np.asarray(own)[index]) > SCHEDULE_MISMATCH
+    return float(np.count_nonzero(apart) * (run.time[1] - run.time[0]))
+
+
 def _twin_takeover(run, event) -> float:
     """The time [s] the twin's own take-over share starts to move as ``event`` (rise or decay)
     within its window; NaN if it does not (or the run has no take-over)."""
@@ -519,6 +539,7 @@ def predict(loop: ClosedLoop, protocol: Protocol, *, gains: Gains | None = None,
             index = n_x0 + problem.layout.params[local]
             se = np.sqrt(np.diag(cov)[index])
             saturated = _saturated(run, step)
+            missed = _missed_share(run, schedule, step)
             for j, name in enumerate(names):
                 structural = bool(undetermined[index[j]])
                 value = float(truth[j])
@@ -542,6 +563,10 @@ def predict(loop: ClosedLoop, protocol: Protocol, *, gains: Gains | None = None,
                 if saturated > 0 and not structural:
                     notes.append(f"ankle saturated {saturated:.0%} of the step: the cost bends there, the fit's "
                                  "profile check may widen the SE")
+                if missed > MISSED_SECONDS:
+                    notes.append(f"the take-over schedule the fit reads from the angles misses the twin's mode change "
+                                 f"here (their shares over {SCHEDULE_MISMATCH:g} apart for {missed:.1f} s): the fit "
+                                 "will not reproduce this step and may not converge")
                 rows.append({"step": k, "frequency_hz": step.frequency, "direction": step.direction,
                              "visit": step.visit, "parameter": name, "truth": value,
                              "at": float(values[local, j]),
@@ -561,7 +586,8 @@ def predict(loop: ClosedLoop, protocol: Protocol, *, gains: Gains | None = None,
     return Prediction(table, events.reset_index(drop=True), mode, run.protocol, noise, float(sample_rate),
                       time.perf_counter() - started,
                       extra={"schedule": schedule, "run": run, "records": records,
-                             "covariance": extra_cov if mode == "whole-trial" else None})
+                             "covariance": extra_cov if mode == "whole-trial" else None,
+                             "schedule_mismatch": _missed_share(run, schedule)})
 
 
 def _bounds_of(loop: ClosedLoop, bounds: Bounds):
@@ -1008,6 +1034,13 @@ def _sequence(members, protocol: Protocol, noise, sample_rate, margin, objective
             step = _first_exit(run, margin, protocol)
             return np.inf, False, cop if m else _inside_margin(run, margin)[1:], step, str(exc)
         run = prediction.extra["run"]
+        if prediction.extra["schedule_mismatch"] > MISSED_SECONDS:
+            # The fit would not follow this sequence's take-over: its predicted precision is not the fit's.
+            note = (f"the take-over schedule the fit reads from the angles misses a mode change of the twin (their "
+                    f"shares over {SCHEDULE_MISMATCH:g} apart for {prediction.extra['schedule_mismatch']:.1f} s): "
+                    "the fit would not reproduce this order")
+            ok, low, high = _inside_margin(run, margin)
+            return np.inf, ok and safe, cop if m else (low, high), exit_step, note
         ok, low, high = _inside_margin(run, margin)
         if m == 0:
             cop = (low, high)
