@@ -295,28 +295,30 @@ def test_on_bodies_the_project_does_not_contain_the_order_kept_is_the_best_safe_
     assert float(np.sum(p.relative_se ** 2)) == pytest.approx(design.sequence_value, rel=1e-6)
 
 
-def test_a_sequence_whose_take_over_the_fit_cannot_read_is_not_chosen():
+def test_a_sequence_whose_take_over_the_fit_cannot_follow_is_not_chosen():
     """The paper's subject, 0.2 Hz, then 0.5, 0.3 and 0.15 Hz: during the descent the twin's
     take-over share decays to about 0.5, unseen in the angles' coordination (the schedule the fit
-    reads holds the hip strategy): the fit would not reproduce it. The prediction says so at the
-    steps it concerns, and the design's sequence is given an infinite criterion. A descent whose
-    return to the ankle strategy is seen (0.5, 0.3, 0.2 Hz) is not."""
+    reads holds the hip strategy). From 0.1 Hz, then 0.5, 0.3 and 0.2 Hz, the return is seen as a
+    decay, but the schedule's decay follows the twin's partial return only roughly (apart by more
+    than 0.1 for 17.6 s; random body 2's such descent had its steps' own fits rejected as a
+    mismatch). The prediction says so at the steps concerned, and a design's sequence is given an
+    infinite criterion. An ascent through the take-over is followed."""
     import dipfit.design as design_module
 
     loop = ClosedLoop(DIP(Body.paper_subject()))
-    missed = _protocol([0.2, 0.5, 0.3, 0.15], [4, 8, 6, 3], 0.10)
-    seen = _protocol([0.1, 0.5, 0.3, 0.2], [3, 10, 8, 6], 0.10)
-    p = predict(loop, missed, shared=GAIN_NAMES)
-    assert p.extra["schedule_mismatch"] > design_module.MISSED_SECONDS
-    noted = p.table[p.table.note.str.contains("misses the twin's mode change")]
-    assert set(noted.frequency_hz) <= {0.3, 0.15} and len(noted)
     members = [(loop, loop.gains)]
-    value, *_, note = design_module._sequence(members, missed, Noise(), 100.0, 0.0, "A", tuple(range(8)),
-                                              FitOptions())
-    assert value == np.inf and "would not reproduce" in note
-    q = predict(loop, seen, shared=GAIN_NAMES)
-    assert [e for e in q.extra["schedule"].events if e.kind == "decay"]
-    assert q.extra["schedule_mismatch"] == 0 and not q.table.note.str.contains("misses").any()
+    for freqs, periods in (([0.2, 0.5, 0.3, 0.15], [4, 8, 6, 3]), ([0.1, 0.5, 0.3, 0.2], [3, 10, 8, 6])):
+        protocol = _protocol(freqs, periods, 0.10)
+        p = predict(loop, protocol, shared=GAIN_NAMES)
+        assert p.extra["schedule_mismatch"] > design_module.MISSED_SECONDS
+        noted = p.table[p.table.note.str.contains("the fit's take-over schedule follows")]
+        assert len(noted) and set(noted.frequency_hz) <= set(freqs[2:])
+        value, *_, note = design_module._sequence(members, protocol, Noise(), 100.0, 0.0, "A", tuple(range(8)),
+                                                  FitOptions())
+        assert value == np.inf and "would not reproduce" in note
+    q = predict(loop, _protocol([0.2, 0.5], [4, 8], 0.10), shared=GAIN_NAMES)
+    assert [e.kind for e in q.extra["schedule"].events] == ["rise"]
+    assert q.extra["schedule_mismatch"] == 0 and not q.table.note.str.contains("schedule follows").any()
 
 
 def _protocol(frequencies, periods, amplitude):

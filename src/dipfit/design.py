@@ -107,12 +107,16 @@ ORDERS = ("best", "increasing", "decreasing", "up-down", "down-up")
 #: CoP past the margin, before the design is returned unsafe (``Design.sequence_safe``).
 MAX_REPAIRS = 4
 #: A twin's take-over share further than this from the schedule the fit reads from its angles,
-#: for longer than ``MISSED_SECONDS``: the fit misses a mode change (a partial switch back during
-#: a descent, say), will not reproduce the step, and on the whole trial may not converge. A
-#: 0.40-0.25 Hz descent decayed random body 1's share to 0.38 unseen, 12.8 s apart by more than
-#: 0.3: 0 of 2 fits converged. A take-over from standing in a first step at 0.8 Hz is apart for
-#: 0.25 s (4 of 4 fits converged); the paper's protocols, 0 s.
-SCHEDULE_MISMATCH = 0.3
+#: for longer than ``MISSED_SECONDS``: the fit's model does not reproduce the twin there, will
+#: reject the steps as a mismatch and on the whole trial may not converge. Descending orders
+#: return partly to the ankle strategy in ways the schedule follows only roughly: random body 1's
+#: 0.40-0.25 Hz descent decayed its share to 0.38 unseen (apart by more than 0.3 for 12.8 s: 0 of
+#: 2 whole-trial fits converged); random body 2's, seen as a decay but apart by more than 0.1 for
+#: 17.6 s, had its 0.40 and 0.30 Hz steps' own fits rejected as a mismatch (residuals 7.6 and 97
+#: times the noise's power) and 2 of 12 whole-trial fits fail; the paper's subject's down-up
+#: order, apart by more than 0.1 for 18 s, 1 of 11. The paper's protocol and increasing designs:
+#: 0 s (every fit converged).
+SCHEDULE_MISMATCH = 0.1
 MISSED_SECONDS = 2.0
 #: Draws of the prior's bodies and gains before it is given up (``_prior``): an implausible body or
 #: gains that cannot hold it upright are drawn again.
@@ -564,9 +568,9 @@ def predict(loop: ClosedLoop, protocol: Protocol, *, gains: Gains | None = None,
                     notes.append(f"ankle saturated {saturated:.0%} of the step: the cost bends there, the fit's "
                                  "profile check may widen the SE")
                 if missed > MISSED_SECONDS:
-                    notes.append(f"the take-over schedule the fit reads from the angles misses the twin's mode change "
-                                 f"here (their shares over {SCHEDULE_MISMATCH:g} apart for {missed:.1f} s): the fit "
-                                 "will not reproduce this step and may not converge")
+                    notes.append(f"the fit's take-over schedule follows the twin's mode change here only roughly, or "
+                                 f"misses it (their shares over {SCHEDULE_MISMATCH:g} apart for {missed:.1f} s): the "
+                                 "fit may reject this step as a mismatch, and a whole-trial fit may not converge")
                 rows.append({"step": k, "frequency_hz": step.frequency, "direction": step.direction,
                              "visit": step.visit, "parameter": name, "truth": value,
                              "at": float(values[local, j]),
@@ -1036,9 +1040,9 @@ def _sequence(members, protocol: Protocol, noise, sample_rate, margin, objective
         run = prediction.extra["run"]
         if prediction.extra["schedule_mismatch"] > MISSED_SECONDS:
             # The fit would not follow this sequence's take-over: its predicted precision is not the fit's.
-            note = (f"the take-over schedule the fit reads from the angles misses a mode change of the twin (their "
-                    f"shares over {SCHEDULE_MISMATCH:g} apart for {prediction.extra['schedule_mismatch']:.1f} s): "
-                    "the fit would not reproduce this order")
+            note = (f"the fit's take-over schedule follows a mode change of the twin only roughly, or misses it "
+                    f"(their shares over {SCHEDULE_MISMATCH:g} apart for {prediction.extra['schedule_mismatch']:.1f} "
+                    "s): the fit would not reproduce this order")
             ok, low, high = _inside_margin(run, margin)
             return np.inf, ok and safe, cop if m else (low, high), exit_step, note
         ok, low, high = _inside_margin(run, margin)
