@@ -36,7 +36,7 @@ import pandas as pd
 
 from dipfit import DIP, ClosedLoop
 from dipfit.controller import GAIN_NAMES
-from dipfit.design import DEFAULT_AMPLITUDES, _prior, optimal_design, predict
+from dipfit.design import DEFAULT_AMPLITUDES, optimal_design, predict, prior_members
 from dipfit.errors import DesignError
 
 #: The gains the designs target.
@@ -74,7 +74,7 @@ def run(out: Path, cases: list[dict], *, members: int, draws: int, spread: float
     for case in cases:
         loop = ClosedLoop(DIP(case["body"]), case["gains"])
         gains, noise = loop.gains, case["noise"]
-        fresh = _prior(loop, gains, draws + 1, spread, FRESH_SEED)[1:]
+        fresh = prior_members(loop, gains, draws + 1, spread, FRESH_SEED)[1:]
         designs = {}
         for prior in (1, members):
             def progress(done, total, message, prior=prior, name=case["name"]):

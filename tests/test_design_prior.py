@@ -19,7 +19,7 @@ from dipfit import DIP, Body, ClosedLoop, stepped
 from dipfit.anthropometrics import Body as BodyClass
 from dipfit.cli import main
 from dipfit.controller import GAIN_NAMES
-from dipfit.design import _prior, criterion, optimal_design, predict
+from dipfit.design import criterion, optimal_design, predict, prior_members
 from dipfit.errors import DipfitError
 
 FREQUENCIES, PERIODS, AMPLITUDES, BUDGET = (0.2, 0.3, 0.4), (3, 6), (0.05,), 30.0
@@ -43,7 +43,7 @@ def _describe(members):
 
 def test_the_prior_is_the_subject_then_members_within_the_spread(linear_loop):
     gains = linear_loop.gains
-    members = _prior(linear_loop, gains, 12, 0.25, 0)
+    members = prior_members(linear_loop, gains, 12, 0.25, 0)
     assert len(members) == 12
     assert members[0][0] is linear_loop and members[0][1] is gains
     body = linear_loop.dip.body
@@ -60,8 +60,8 @@ def test_the_prior_is_the_subject_then_members_within_the_spread(linear_loop):
     assert len(np.unique(described[:, 0])) == 12
     assert np.ptp(described[1:, 3:] / gains.to_vector(), axis=0).min() > 0.1
     # Seeded: the same seed the same members, another seed others.
-    assert _describe(_prior(linear_loop, gains, 4, 0.25, 0)) == _describe(members[:4])
-    other_seed = _describe(_prior(linear_loop, gains, 4, 0.25, 1))
+    assert _describe(prior_members(linear_loop, gains, 4, 0.25, 0)) == _describe(members[:4])
+    other_seed = _describe(prior_members(linear_loop, gains, 4, 0.25, 1))
     assert other_seed[0] == _describe(members[:1])[0]
     assert all(a != b for a, b in zip(other_seed[1:], _describe(members[1:4]), strict=True))
 
@@ -81,7 +81,7 @@ def test_an_implausible_draw_is_drawn_again(monkeypatch):
             raise
 
     monkeypatch.setattr(BodyClass, "from_anthropometrics", classmethod(counting))
-    members = _prior(subject, subject.gains, 8, 0.25, 0)
+    members = prior_members(subject, subject.gains, 8, 0.25, 0)
     assert len(members) == 8
     assert refused, "no draw was implausible: the test no longer tests the redraw"
     for member, _ in members[1:]:
@@ -104,7 +104,7 @@ def test_gains_that_cannot_stand_are_drawn_again(linear_loop, monkeypatch):
                 raise
 
     monkeypatch.setattr(dipfit.design, "ClosedLoop", Counting)
-    members = _prior(linear_loop, linear_loop.gains, 10, 0.9, 3)
+    members = prior_members(linear_loop, linear_loop.gains, 10, 0.9, 3)
     assert len(members) == 10
     assert refused, "no draw's gains were refused: the test no longer tests the redraw"
     for member, member_gains in members:
@@ -114,7 +114,7 @@ def test_gains_that_cannot_stand_are_drawn_again(linear_loop, monkeypatch):
 def test_the_members_keep_the_subjects_loop_options():
     """Gravity, delay, strategy and base of support are the subject's; only body and gains differ."""
     subject = ClosedLoop(DIP(Body.paper_subject(), gravity=9.7), strategy="paper-clamp", delay=0.05)
-    for member, _ in _prior(subject, subject.gains, 3, 0.25, 0)[1:]:
+    for member, _ in prior_members(subject, subject.gains, 3, 0.25, 0)[1:]:
         assert member.dip.gravity == 9.7
         assert member.delay == 0.05
         assert member.strategy_name == "paper-clamp"
@@ -148,7 +148,7 @@ def test_a_members_information_is_its_own_design_and_its_own_prediction(linear_l
     """Member 1's candidates in the prior's information: the same as a design for that member
     alone computes; and, at 6 periods of 0.3 Hz, the inverse of the relative covariance that the
     whole-step prediction gives (its own simulation and NLP)."""
-    members = _prior(linear_loop, linear_loop.gains, 3, 0.25, 0)
+    members = prior_members(linear_loop, linear_loop.gains, 3, 0.25, 0)
     member, member_gains = members[1]
     alone = optimal_design(member, budget=BUDGET, objective="A", gains=member_gains, frequencies=FREQUENCIES,
                            periods=PERIODS, amplitudes=AMPLITUDES, margin=0.0, prior=1)

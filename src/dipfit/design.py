@@ -72,6 +72,7 @@ __all__ = [
     "criterion",
     "optimal_design",
     "predict",
+    "prior_members",
     "write_design",
 ]
 
@@ -118,7 +119,7 @@ MAX_REPAIRS = 4
 #: 0 s (every fit converged).
 SCHEDULE_MISMATCH = 0.1
 MISSED_SECONDS = 2.0
-#: Draws of the prior's bodies and gains before it is given up (``_prior``): an implausible body or
+#: Draws of the prior's bodies and gains before it is given up (``prior_members``): an implausible body or
 #: gains that cannot hold it upright are drawn again.
 MAX_PRIOR_DRAWS = 1000
 #: Longest RK4 step of the twin's simulation [s] (the default step at 100 Hz).
@@ -764,12 +765,37 @@ def _candidate(loop, gains, frequency, amplitude, max_periods, sample_rate, nois
     return info, meat, safe, cop_min, cop_max
 
 
-def _prior(loop: ClosedLoop, gains: Gains, members: int, spread: float, seed: int):
-    """[(loop, gains)]: the subject, then ``members - 1`` bodies and gains within ``spread``.
+def prior_members(loop: ClosedLoop, gains: Gains, members: int, spread: float, seed: int) -> list:
+    """The prior a design's criterion is averaged over: the subject, then ``members - 1`` bodies
+    and gain sets drawn around it.
 
     A member is the subject's loop (its gravity, saturation, strategy, base of support, memory,
-    passive model and delay) on another body, with the member's gains as its own. A draw that is
-    not a body (BodyError) or whose gains cannot hold it upright (ControllerError) is drawn again.
+    passive model and delay) on another body: the mass within ``spread`` of the subject's, height
+    and foot length a fifth as much (segments from Winter's table), each of the eight gains within
+    ``spread``. A draw that is not a body or whose gains cannot hold it upright is drawn again.
+
+    Parameters
+    ----------
+    loop : ClosedLoop
+        The subject.
+    gains : Gains
+        The subject's gains.
+    members : int
+        Members, the subject included.
+    spread : float
+        Relative spread of the mass and the gains (0.25: within 25 %).
+    seed : int
+        Seed of the draws.
+
+    Returns
+    -------
+    list of (ClosedLoop, Gains)
+        The subject first.
+
+    Raises
+    ------
+    DesignError
+        If fewer than ``members`` could be drawn in ``MAX_PRIOR_DRAWS`` draws.
     """
     from dipfit.anthropometrics import Body
     from dipfit.model import DIP
@@ -901,7 +927,7 @@ def optimal_design(loop: ClosedLoop, *, budget: float, objective: str = "A", par
     if not 0 <= spread < 1:
         raise DesignError(f"spread = {spread}: the prior's relative spread, at least 0 and below 1 (0.25: within "
                           "25 %)")
-    members = _prior(loop, gains, int(prior), spread, seed)
+    members = prior_members(loop, gains, int(prior), spread, seed)
     total = len(members) * len(frequencies) * len(amplitudes)
     infos = np.zeros((len(members), len(amplitudes), len(frequencies), high_p + 1, 8, 8))
     meats = None if noise.lowpass_hz is None else np.zeros_like(infos)
