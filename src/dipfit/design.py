@@ -667,26 +667,25 @@ def criterion(information: np.ndarray, objective: str, parameters: tuple[int, ..
     float
         The criterion; inf where the information is singular.
     """
-    values = np.linalg.eigvalsh(information)
-    if not values[0] > 1e-12 * max(values[-1], 1e-300):
-        return np.inf
-    cov = np.linalg.inv(information)[np.ix_(parameters, parameters)]
-    if objective == "D":
-        sign, logdet = np.linalg.slogdet(cov)
-        return float(logdet) if sign > 0 else np.inf
-    return float(np.trace(cov))
+    return _sandwich_criterion(information, None, objective, parameters)
 
 
-def _sandwich_criterion(information: np.ndarray, meat: np.ndarray, objective: str,
+def _sandwich_criterion(information: np.ndarray, meat: np.ndarray | None, objective: str,
                         parameters: tuple[int, ...]) -> float:
     """The criterion of the covariance ``M^-1 T M^-1`` (``_candidate``: the fit's sandwich under
-    low-passed noise) of the relative information ``M`` and meat ``T``; inf where ``M`` is
-    singular."""
+    low-passed noise) of the relative information ``M`` and meat ``T``, ``M^-1`` where ``T`` is
+    None (white noise); inf where ``M`` is singular."""
     values = np.linalg.eigvalsh(information)
     if not values[0] > 1e-12 * max(values[-1], 1e-300):
         return np.inf
     inverse = np.linalg.inv(information)
-    cov = (inverse @ meat @ inverse)[np.ix_(parameters, parameters)]
+    cov = inverse if meat is None else inverse @ meat @ inverse
+    return _covariance_value(cov[np.ix_(parameters, parameters)], objective)
+
+
+def _covariance_value(cov: np.ndarray, objective: str) -> float:
+    """A relative covariance's criterion: its log-determinant (``D``, inf where not positive) or
+    its trace (``A``, ``targeted``)."""
     if objective == "D":
         sign, logdet = np.linalg.slogdet(cov)
         return float(logdet) if sign > 0 else np.inf
@@ -697,8 +696,14 @@ def _inside_margin(run, margin: float) -> tuple[bool, float, float]:
     """(safe, CoP min, CoP max [m]): whether a run stayed upright with its centre of pressure
     ``margin`` inside the base of support (within 1 um: the saturation's own edge)."""
     cop_min, cop_max = (float(np.min(run.cop)), float(np.max(run.cop))) if run.cop.size else (np.nan, np.nan)
-    safe = bool(run.success and cop_min >= run.heel + margin - 1e-6 and cop_max <= run.toe - margin + 1e-6)
-    return safe, cop_min, cop_max
+    return bool(run.success and not np.any(_outside_margin(run, margin))), cop_min, cop_max
+
+
+def _outside_margin(run, margin: float) -> np.ndarray:
+    """Per sample, whether the run's centre of pressure is less than ``margin`` inside the base of
+    support (beyond 1 um: the saturation's own edge)."""
+    cop = np.asarray(run.cop)
+    return (cop < run.heel + margin - 1e-6) | (cop > run.toe - margin + 1e-6)
 
 
 def _candidate(loop, gains, frequency, amplitude, max_periods, sample_rate, noise, options, margin):
@@ -958,9 +963,7 @@ def optimal_design(loop: ClosedLoop, *, budget: float, objective: str = "A", par
             return np.inf
         used = np.flatnonzero(counts)
         total_info = infos[:, a, used, counts[used]].sum(axis=1)
-        if meats is None:
-            return float(np.mean([criterion(total_info[m], objective, index) for m in range(len(members))]))
-        total_meat = meats[:, a, used, counts[used]].sum(axis=1)
+        total_meat = [None] * len(members) if meats is None else meats[:, a, used, counts[used]].sum(axis=1)
         return float(np.mean([_sandwich_criterion(total_info[m], total_meat[m], objective, index)
                               for m in range(len(members))]))
 
@@ -1002,7 +1005,7 @@ def optimal_design(loop: ClosedLoop, *, budget: float, objective: str = "A", par
     steps = pd.DataFrame({"frequency_hz": freqs, "periods": [int(counts[f]) for f in run_order],
                           "duration_s": durations, "start_s": boundaries[:-1],
                           "amplitude_m": float(amplitudes[a])})
-    paper_value = _paper_value(value, frequencies, amplitudes, safe, high_p)
+    paper_value = _paper_value(value, frequencies, amplitudes, high_p)
     return Design(protocol, steps, objective, parameters, current, paper_value, time.perf_counter() - started,
                   candidates, infos, meat=meats, order=str(chosen.order), sequence_value=float(chosen.sequence_value),
                   sequence_safe=bool(chosen.safe), orders=orders, dropped=tuple(dropped))
@@ -1028,18 +1031,13 @@ def _covariance_criterion(cov: np.ndarray, undetermined: np.ndarray, truth: np.n
     index = list(parameters)
     if np.any(undetermined[index]):
         return np.inf
-    relative = cov[np.ix_(index, index)] / np.outer(truth[index], truth[index])
-    if objective == "D":
-        sign, logdet = np.linalg.slogdet(relative)
-        return float(logdet) if sign > 0 else np.inf
-    return float(np.trace(relative))
+    return _covariance_value(cov[np.ix_(index, index)] / np.outer(truth[index], truth[index]), objective)
 
 
 def _first_exit(run, margin: float, protocol: Protocol) -> int | None:
     """The step (its position in the protocol) in which the run's CoP first passes the margin, or
     first fails; None if it keeps it."""
-    cop = np.asarray(run.cop)
-    outside = (cop < run.heel + margin - 1e-6) | (cop > run.toe - margin + 1e-6)
+    outside = _outside_margin(run, margin)
     if np.any(outside):
         t = float(run.time[np.argmax(outside)])
     elif not run.success:
@@ -1113,7 +1111,7 @@ def _order_design(members, frequencies, counts, amplitude, order, noise, sample_
     return protocol, run_order, table, unsafe_step
 
 
-def _paper_value(value, frequencies, amplitudes, safe, high_p) -> float:
+def _paper_value(value, frequencies, amplitudes, high_p) -> float:
     """The criterion of the paper's protocol (10 periods of 0.10-0.65 Hz at 0.10 m) on the candidates."""
     if 0.10 not in amplitudes or high_p < 10:
         return np.nan
