@@ -313,7 +313,7 @@ def test_a_sequence_whose_take_over_the_fit_cannot_follow_is_not_chosen():
         assert p.extra["schedule_mismatch"] > design_module.MISSED_SECONDS
         noted = p.table[p.table.note.str.contains("the fit's take-over schedule follows")]
         assert len(noted) and set(noted.frequency_hz) <= set(freqs[2:])
-        value, *_, note = design_module._sequence(members, protocol, Noise(), 100.0, 0.0, "A", tuple(range(8)),
+        value, *_, note, _ = design_module._sequence(members, protocol, Noise(), 100.0, 0.0, "A", tuple(range(8)),
                                                   FitOptions())
         assert value == np.inf and "would not reproduce" in note
     q = predict(loop, _protocol([0.2, 0.5], [4, 8], 0.10), shared=GAIN_NAMES)
@@ -335,10 +335,10 @@ def test_a_step_whose_sequence_leaves_the_margin_in_every_order_is_dropped(linea
     real = design_module._sequence
 
     def judged(members, protocol, *args):
-        value, safe, cop, step, note = real(members, protocol, *args)
+        value, safe, cop, step, note, prediction = real(members, protocol, *args)
         if 0.4 in protocol.frequencies:
-            return value, False, cop, protocol.frequencies.index(0.4), note
-        return value, safe, cop, step, note
+            return value, False, cop, protocol.frequencies.index(0.4), note, prediction
+        return value, safe, cop, step, note, prediction
 
     monkeypatch.setattr(design_module, "_sequence", judged)
     design = optimal_design(linear_loop, budget=30.0, objective="A", frequencies=(0.2, 0.3, 0.4), periods=(3, 6),

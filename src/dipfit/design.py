@@ -644,6 +644,9 @@ class Design:
     """Each order tried: ``order``, ``frequencies_hz`` (as run), ``sequence_value``, ``safe``,
     ``cop_min_m``, ``cop_max_m`` (the subject's), ``chosen``, ``note``."""
     dropped: tuple = ()
+    prediction: Prediction | None = field(default=None, repr=False)
+    """The subject's prediction of ``protocol`` as run (whole-trial, the gains shared), made when
+    the order was chosen; None where its twin fell or its model was unstable."""
     """(frequency [Hz], amplitude [m]) of the candidate steps left out because every order of a
     design holding them took the CoP past the margin."""
 
@@ -988,8 +991,8 @@ def optimal_design(loop: ClosedLoop, *, budget: float, objective: str = "A", par
         current, a, counts = best
         if progress is not None:
             progress(done, total, "the steps' orders, each predicted as a whole")
-        protocol, run_order, orders, unsafe = _order_design(members, frequencies, counts, amplitudes[a], order, noise,
-                                                            sample_rate, margin, objective, index, options)
+        protocol, run_order, orders, unsafe, prediction = _order_design(
+            members, frequencies, counts, amplitudes[a], order, noise, sample_rate, margin, objective, index, options)
         if unsafe is None or len(dropped) == MAX_REPAIRS or np.count_nonzero(safe[a]) == 1:
             break
         # Every order took the CoP past the margin: the step where the best one left it goes.
@@ -1008,7 +1011,7 @@ def optimal_design(loop: ClosedLoop, *, budget: float, objective: str = "A", par
     paper_value = _paper_value(value, frequencies, amplitudes, high_p)
     return Design(protocol, steps, objective, parameters, current, paper_value, time.perf_counter() - started,
                   candidates, infos, meat=meats, order=str(chosen.order), sequence_value=float(chosen.sequence_value),
-                  sequence_safe=bool(chosen.safe), orders=orders, dropped=tuple(dropped))
+                  sequence_safe=bool(chosen.safe), orders=orders, dropped=tuple(dropped), prediction=prediction)
 
 
 def _arranged(n: int, order: str) -> list[int]:
@@ -1050,8 +1053,8 @@ def _first_exit(run, margin: float, protocol: Protocol) -> int | None:
 def _sequence(members, protocol: Protocol, noise, sample_rate, margin, objective, index, options):
     """The protocol run and predicted as a whole for each member of the prior: (criterion averaged
     over the members, safe for all, the subject's CoP extremes, the step the CoP first left the
-    margin in, a note)."""
-    values, safe, cop, exit_step = [], True, (np.nan, np.nan), None
+    margin in, a note, the subject's prediction or None where it could not be made)."""
+    values, safe, cop, exit_step, mine = [], True, (np.nan, np.nan), None, None
     for m, (member, member_gains) in enumerate(members):
         try:
             prediction = predict(member, protocol, gains=member_gains, noise=noise, sample_rate=sample_rate,
@@ -1060,7 +1063,8 @@ def _sequence(members, protocol: Protocol, noise, sample_rate, margin, objective
             run = simulate(member, protocol, gains=member_gains, sample_rate=sample_rate,
                            substeps=_substeps(sample_rate))
             step = _first_exit(run, margin, protocol)
-            return np.inf, False, cop if m else _inside_margin(run, margin)[1:], step, str(exc)
+            return np.inf, False, cop if m else _inside_margin(run, margin)[1:], step, str(exc), mine
+        mine = prediction if m == 0 else mine
         run = prediction.extra["run"]
         if prediction.extra["schedule_mismatch"] > MISSED_SECONDS:
             # The fit would not follow this sequence's take-over: its predicted precision is not the fit's.
@@ -1068,7 +1072,7 @@ def _sequence(members, protocol: Protocol, noise, sample_rate, margin, objective
                     f"(their shares over {SCHEDULE_MISMATCH:g} apart for {prediction.extra['schedule_mismatch']:.1f} "
                     "s): the fit would not reproduce this order")
             ok, low, high = _inside_margin(run, margin)
-            return np.inf, ok and safe, cop if m else (low, high), exit_step, note
+            return np.inf, ok and safe, cop if m else (low, high), exit_step, note, mine
         ok, low, high = _inside_margin(run, margin)
         if m == 0:
             cop = (low, high)
@@ -1078,13 +1082,14 @@ def _sequence(members, protocol: Protocol, noise, sample_rate, margin, objective
         cov, undetermined = prediction.extra["covariance"]
         values.append(_covariance_criterion(cov[:8, :8], undetermined[:8], member_gains.to_vector(), objective,
                                             index))
-    return float(np.mean(values)), safe, cop, exit_step, ""
+    return float(np.mean(values)), safe, cop, exit_step, "", mine
 
 
 def _order_design(members, frequencies, counts, amplitude, order, noise, sample_rate, margin, objective, index,
                   options):
-    """(the protocol in the best safe order, a row per order tried, the step that left the margin in
-    the best-valued order where none is safe)."""
+    """(the protocol in the best safe order, its steps' candidate indices in that order, a row per
+    order tried, the step that left the margin in the best-valued order where none is safe, the
+    subject's prediction of the protocol or None)."""
     used = [int(f) for f in np.flatnonzero(counts)]
     tried = ORDERS[1:] if order == "best" else (order,)
     rows, seen, protocols = [], set(), {}
@@ -1097,18 +1102,18 @@ def _order_design(members, frequencies, counts, amplitude, order, noise, sample_
         durations = [counts[f] / frequencies[f] for f in run_order]
         boundaries = tuple(np.concatenate([[0.0], np.cumsum(durations)]).tolist())
         protocol = Protocol("stepped", freqs, boundaries, float(amplitude))
-        value, safe, cop, exit_step, note = _sequence(members, protocol, noise, sample_rate, margin, objective, index,
-                                                      options)
-        protocols[name] = (protocol, run_order, exit_step)
+        value, safe, cop, exit_step, note, prediction = _sequence(members, protocol, noise, sample_rate, margin,
+                                                                  objective, index, options)
+        protocols[name] = (protocol, run_order, exit_step, prediction)
         rows.append({"order": name, "frequencies_hz": " ".join(f"{f:g}" for f in freqs), "sequence_value": value,
                      "safe": safe, "cop_min_m": cop[0], "cop_max_m": cop[1], "chosen": False, "note": note})
     table = pd.DataFrame(rows)
     pool = table[table.safe] if table.safe.any() else table
     chosen = pool.sequence_value.idxmin() if np.isfinite(pool.sequence_value).any() else pool.index[0]
     table.loc[chosen, "chosen"] = True
-    protocol, run_order, exit_step = protocols[table.order[chosen]]
+    protocol, run_order, exit_step, prediction = protocols[table.order[chosen]]
     unsafe_step = None if table.safe.any() or exit_step is None else run_order[exit_step]
-    return protocol, run_order, table, unsafe_step
+    return protocol, run_order, table, unsafe_step, prediction
 
 
 def _paper_value(value, frequencies, amplitudes, high_p) -> float:
@@ -1245,11 +1250,15 @@ def write_design(loop: ClosedLoop, out, *, budget: float, objective: str = "A", 
     write_table({"time_s": time, "target_m": protocol.target(time)[0]}, out / "target.csv", exact=("time_s",))
     if progress is not None:
         progress(0, 0, "predicted standard errors of the design and of the paper's protocol")
-    # The candidates were each simulated from standing: the design is simulated once more as the
-    # sequence a subject will stand through, frequency jumps included, against the same margin.
-    run = simulate(loop, protocol, gains=gains, sample_rate=sample_rate, substeps=_substeps(sample_rate))
+    # The candidates were each simulated from standing; the design was predicted as the sequence a
+    # subject will stand through, frequency jumps included, when its order was chosen: its run is
+    # judged against the same margin. Where that prediction could not be made, making it again
+    # says why.
+    prediction = design.prediction or predict(loop, protocol, gains=gains, noise=noise, sample_rate=sample_rate,
+                                              shared=GAIN_NAMES)
+    run = prediction.extra["run"]
     sequence_safe, *cop = _inside_margin(run, margin)
-    mine = predict(loop, protocol, gains=gains, noise=noise, sample_rate=sample_rate, shared=GAIN_NAMES).pooled()
+    mine = prediction.pooled()
     try:
         paper = predict(loop, stepped(), gains=gains, noise=noise, sample_rate=sample_rate, shared=GAIN_NAMES).pooled()
         paper_note = ""
