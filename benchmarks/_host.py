@@ -6,7 +6,21 @@ prints the steal of its run beside its load average so that its figures can be r
 
 from __future__ import annotations
 
+import statistics
+import time
 from pathlib import Path
+
+
+def median_time(fn, repeats: int, *, warm: bool = False) -> float:
+    """Median wall time [s] of ``repeats`` calls of ``fn`` (after one call not timed, if ``warm``)."""
+    if warm:
+        fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
 
 
 def _ticks() -> tuple[int, int] | None:

@@ -18,25 +18,14 @@ Nothing is asserted; figures are printed with the ratios. Run from the project r
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
 
 import numpy as np
+from _host import median_time
 
 import dipfit
 from dipfit.controller import ClosedLoop
 from dipfit.protocols import stepped
 from dipfit.simulation import Simulation
-
-
-def median_time(fn, repeats: int) -> float:
-    """Median wall time [s] of ``repeats`` calls of ``fn``."""
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
 
 
 def main() -> None:

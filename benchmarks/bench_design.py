@@ -19,23 +19,12 @@ from __future__ import annotations
 
 import argparse
 import os
-import statistics
 import time
 
-from _host import Steal
+from _host import Steal, median_time
 
 import dipfit as dp
 from dipfit.design import Noise, optimal_design, predict
-
-
-def median_time(function, repeats: int) -> float:
-    function()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        function()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
 
 
 def main() -> None:
@@ -46,9 +35,10 @@ def main() -> None:
     loop = dp.ClosedLoop(dp.DIP(dp.Body.paper_subject()))
     protocol = dp.stepped()
     with Steal() as steal:
-        base = median_time(lambda: dp.simulate(loop, protocol), args.repeats)
-        white = median_time(lambda: predict(loop, protocol), args.repeats)
-        lowpass = median_time(lambda: predict(loop, protocol, noise=Noise(0.1, lowpass_hz=6.0)), args.repeats)
+        base = median_time(lambda: dp.simulate(loop, protocol), args.repeats, warm=True)
+        white = median_time(lambda: predict(loop, protocol), args.repeats, warm=True)
+        lowpass = median_time(lambda: predict(loop, protocol, noise=Noise(0.1, lowpass_hz=6.0)), args.repeats,
+                              warm=True)
         design = None
         if not args.no_design:
             start = time.perf_counter()
